@@ -1,0 +1,39 @@
+# Two commands do all set-up (see README.md):
+#   make book   create .venv if missing, install, build the executed HTML book (profile: book)
+#   make test   the same set-up, then unit tests, notebook tests (profile: ci) and a strict book build (profile: ci)
+SHELL   := /bin/bash
+PYTHON  ?= python3
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.bkediff-installed
+PROFILE ?= book
+export BKEDIFF_PROGRESS ?= 0
+
+.PHONY: book test unit notebooks strict-book benchmarks clean
+
+$(STAMP): requirements.txt pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	@touch $(STAMP)
+
+book: $(STAMP)
+	BKEDIFF_PROFILE=$(PROFILE) $(BIN)/jupyter-book build . --all
+	@echo "The book: _build/html/index.html (profile $(PROFILE))"
+
+test: unit notebooks strict-book
+
+unit: $(STAMP)
+	$(BIN)/python -m pytest tests
+
+notebooks: $(STAMP)
+	BKEDIFF_PROFILE=ci $(BIN)/python tests/run_notebooks.py
+
+strict-book: $(STAMP)
+	BKEDIFF_PROFILE=ci $(BIN)/jupyter-book build . --all -W -n --keep-going
+
+benchmarks: $(STAMP)
+	$(BIN)/python benchmarks/run.py
+
+clean:
+	rm -rf _build

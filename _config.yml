@@ -1,0 +1,37 @@
+# Jupyter Book 1 configuration (Sphinx). Build with `make book`; CI builds strictly under BKEDIFF_PROFILE=ci.
+title: "Kolmogorov Regression for Robust Diffusion Policies: a reproduction"
+author: the bkediff_minimal developers
+copyright: "2026"
+only_build_toc_files: true
+exclude_patterns: [".venv/*", "_build/*", "_artifacts/*", "results/*", "tests/*", "benchmarks/*", "README.md", "**.ipynb_checkpoints"]
+
+execute:
+  # Jupyter Book's cache keys on cell source only; the library's artifact cache (_artifacts/) keys on config and
+  # source, so every build re-executes and relies on that cache for speed.
+  execute_notebooks: force
+  timeout: 3600
+  allow_errors: false
+  stderr_output: show
+
+parse:
+  myst_enable_extensions: [amsmath, dollarmath, colon_fence, deflist, substitution]
+
+bibtex_bibfiles:
+  - book/references.bib
+
+html:
+  use_repository_button: false
+  home_page_in_navbar: true
+
+sphinx:
+  config:
+    bibtex_reference_style: author_year
+    nb_execution_raise_on_error: true
+    nb_merge_streams: true
+    suppress_warnings: ["mystnb.unknown_mime_type"]
+    mathjax3_config:
+      tex:
+        macros:
+          R: "\\mathbb{R}"
+          E: "\\mathbb{E}"
+          Tr: "\\operatorname{Tr}"

@@ -1,0 +1,8 @@
+# Table of contents. Chapter files sort in reading order (Sphinx executes them in that order, and the report
+# chapter, last, renders what the others recorded).
+format: jb-book
+root: book/00_intro
+parts:
+  - caption: Reproduction
+    chapters:
+      - file: book/90_report

@@ -1,0 +1,24 @@
+"""Experiment plumbing shared by every chapter: profiles and configs, the artifact cache, progress bars."""
+from .config import PROFILES, ExperimentConfig, current_profile
+from .artifacts import (
+    Checkpointer,
+    cache_key,
+    cached,
+    load_state_dict,
+    save_state_dict,
+    source_hash,
+)
+from .progress import progress
+
+__all__ = [
+    "PROFILES",
+    "ExperimentConfig",
+    "current_profile",
+    "Checkpointer",
+    "cache_key",
+    "cached",
+    "load_state_dict",
+    "save_state_dict",
+    "source_hash",
+    "progress",
+]

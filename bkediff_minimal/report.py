@@ -1,0 +1,197 @@
+"""The reproduction report: every claim of the paper, what this project measured, and a status.
+
+The claims are those of ``claims.md`` (shipped as ``bkediff_minimal/data/claims.md``). An experiment calls
+`record` with the value it measured; the record is a small JSON file:
+
+* live runs (any profile) go to ``_artifacts/claims/<profile>/<id>.json``;
+* recorded runs (``recorded=True``, the ``full`` runs of DESIGN.md) go to ``results/<experiment>/claims/<id>.json``
+  and are committed.
+
+Each record carries the hash of the source of the modules that produced it; `claims_table` marks a record *stale*
+when that source has changed since. ``python -m bkediff_minimal report`` prints the table; the report chapter
+renders it.
+"""
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+from .experiments.artifacts import source_hash
+from .experiments.config import current_profile
+from .paths import artifact_root, package_data, repo_root, results_root
+
+STATUSES = ("reproduced", "partly", "not reproduced", "ill-defined in the paper")
+
+# Which chapter measures each claim (shown while a claim has no record yet).
+CHAPTER_OF = {
+    **{c: "02_mercer_spectra" for c in ("T1", "T3", "T4", "T5", "P14", "M1")},
+    "T2": "03_ou_modes",
+    "T6": "01_gaussian_measures",
+    "T7": "04_substitutions",
+    "T8": "05_kolmogorov_residual",
+    **{f"P{i}": "11_pusht_training" for i in (1, 8, 9, 10, 11, 13, 15)},
+    **{f"P{i}": "12_pusht_residual" for i in (2, 3, 4, 5, 6, 7, 12, 16)},
+    **{c: "21_wip_forecasting" for c in ("M2", "M3", "M4", "M5")},
+    **{c: "22_bottleneck_detection" for c in ("M6", "M7", "M8", "M9", "M10")},
+    "M16": "20_conwip_line",
+    **{c: "23_hj_dispatch" for c in ("M11", "M12", "M13", "M14", "M15")},
+}
+
+
+@dataclass(frozen=True)
+class Claim:
+    id: str
+    section: str
+    claim: str
+    paper_value: str
+
+
+def load_claims() -> list[Claim]:
+    """Parse the claim tables of ``claims.md`` in document order."""
+    claims, section = [], ""
+    for line in package_data("claims.md").read_text().splitlines():
+        if line.startswith("## "):
+            section = line[3:].strip()
+        m = re.match(r"^\|\s*([TPM]\d+)\s*\|(.*)\|(.*)\|\s*$", line)
+        if m:
+            claims.append(Claim(m.group(1), section, m.group(2).strip(), m.group(3).strip()))
+    return claims
+
+
+def claim(claim_id: str) -> Claim:
+    for c in load_claims():
+        if c.id == claim_id:
+            return c
+    raise KeyError(f"claim_id={claim_id!r} is not in claims.md")
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=repo_root(), capture_output=True,
+                             text=True, timeout=5)
+        return out.stdout.strip() or "unknown"
+    except Exception:  # no git: a copy of the sources
+        return "unknown"
+
+
+def record(
+    claim_id: str,
+    measured: str,
+    *,
+    status: str,
+    note: str = "",
+    value: float | list | dict | None = None,
+    seeds: Iterable[int] | str = (),
+    modules: Iterable = (),
+    experiment: str = "",
+    profile: str | None = None,
+    recorded: bool = False,
+) -> Path:
+    """Write what an experiment measured for `claim_id`.
+
+    `measured` is the human-readable measured value (same metric as the paper's); `value` the raw number(s);
+    `status` one of `STATUSES`; `note` one or two sentences on why it differs where it does; `modules` the library
+    modules whose source produced it (for staleness). ``recorded=True`` writes under ``results/<experiment>/``.
+    """
+    claim(claim_id)  # validates the id
+    if status not in STATUSES:
+        raise ValueError(f"status={status!r}; expected one of {STATUSES}")
+    prof = current_profile() if profile is None else profile
+    modules = list(modules)
+    rec = {
+        "id": claim_id,
+        "measured": str(measured),
+        "value": value,
+        "status": status,
+        "note": note,
+        "profile": prof,
+        "seeds": seeds if isinstance(seeds, str) else list(seeds),
+        "experiment": experiment,
+        "modules": [m if isinstance(m, str) else m.__name__ for m in modules],
+        "source_hash": source_hash(modules) if modules else "",
+        "commit": _git_commit(),
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+    if recorded:
+        if not experiment:
+            raise ValueError("a recorded claim needs experiment= (it is written under results/<experiment>/)")
+        folder = results_root() / experiment / "claims"
+    else:
+        folder = artifact_root() / "claims" / prof
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{claim_id}.json"
+    path.write_text(json.dumps(rec, indent=1, default=float))
+    return path
+
+
+def _records(profile: str) -> dict[str, dict]:
+    """Latest record per id: recorded results first, then live ones of `profile` (which win if both exist)."""
+    out: dict[str, dict] = {}
+    for f in sorted(results_root().glob("*/claims/*.json")):
+        rec = json.loads(f.read_text())
+        rec["_recorded"] = True
+        out.setdefault(rec["id"], {})["recorded"] = rec
+    live = artifact_root() / "claims" / profile
+    for f in sorted(live.glob("*.json")):
+        rec = json.loads(f.read_text())
+        out.setdefault(rec["id"], {})["live"] = rec
+    return out
+
+
+def _is_stale(rec: dict) -> bool:
+    if not rec.get("modules"):
+        return False
+    try:
+        return source_hash(rec["modules"]) != rec["source_hash"]
+    except Exception:  # a module that no longer exists
+        return True
+
+
+def claims_table(profile: str | None = None) -> list[dict]:
+    """One row per claim id: claim, paper value, measured value, profile and seeds, status, note, chapter."""
+    prof = current_profile() if profile is None else profile
+    recs = _records(prof)
+    rows = []
+    for c in load_claims():
+        r = recs.get(c.id, {})
+        chosen = r.get("recorded") or r.get("live")
+        row = {"id": c.id, "claim": c.claim, "paper": c.paper_value, "chapter": CHAPTER_OF.get(c.id, "")}
+        if chosen is None:
+            row.update(measured="—", run="—", status="not yet measured",
+                       note=f"to be measured in chapter {CHAPTER_OF.get(c.id, '?')}")
+        else:
+            seeds = chosen["seeds"]
+            seeds = seeds if isinstance(seeds, str) else ",".join(map(str, seeds)) or "—"
+            kind = "recorded" if chosen.get("_recorded") else "live"
+            run = f"{chosen['profile']} ({kind}), seeds {seeds}"
+            note = chosen["note"]
+            if chosen is r.get("recorded") and "live" in r:
+                note += f" [live {prof}: {r['live']['measured']}]"
+            status = chosen["status"] + (" (stale: source changed)" if _is_stale(chosen) else "")
+            row.update(measured=chosen["measured"], run=run, status=status, note=note)
+        rows.append(row)
+    return rows
+
+
+def render_markdown(profile: str | None = None) -> str:
+    """The claims table as a Markdown table."""
+    cols = ["id", "claim", "paper", "measured", "run", "status", "note"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for row in claims_table(profile):
+        lines.append("| " + " | ".join(str(row[c]).replace("|", "\\|") for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def render_text(profile: str | None = None) -> str:
+    """Plain-text report for the terminal."""
+    out = []
+    for row in claims_table(profile):
+        out.append(f"{row['id']:>4}  {row['status']:<26} measured: {row['measured']}  (paper: {row['paper']})")
+        out.append(f"      {row['claim']}")
+        out.append(f"      run: {row['run']}; {row['note']}")
+    return "\n".join(out)

@@ -1,0 +1,14 @@
+import os
+
+# Unit tests never draw progress bars and never write into the checkout's cache.
+os.environ.setdefault("BKEDIFF_PROGRESS", "0")
+
+
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def _isolated_artifacts(tmp_path, monkeypatch):
+    """Every test gets its own artifact cache and results folder."""
+    monkeypatch.setenv("BKEDIFF_ARTIFACTS", str(tmp_path / "_artifacts"))
+    monkeypatch.setenv("BKEDIFF_RESULTS", str(tmp_path / "results"))

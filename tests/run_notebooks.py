@@ -1,0 +1,55 @@
+"""Notebook tests: every chapter of `_toc.yml`, converted from MyST to .ipynb and run with ``pytest --nbval-lax``.
+
+nbval-lax fails only on errors, so chapters carry assertion cells that check what they claim. Run under
+``BKEDIFF_PROFILE=ci`` (the Makefile does). Pass chapter stems to run only those:
+``python tests/run_notebooks.py 02_mercer_spectra``.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def toc_chapters() -> list[Path]:
+    """Chapter files of `_toc.yml`, in book order."""
+    toc = yaml.safe_load((ROOT / "_toc.yml").read_text())
+    files = [toc["root"]]
+
+    def walk(node):
+        for key in ("chapters", "sections", "parts"):
+            for item in node.get(key, []) or []:
+                if "file" in item:
+                    files.append(item["file"])
+                walk(item)
+
+    walk(toc)
+    return [ROOT / (f if f.endswith(".md") else f + ".md") for f in files]
+
+
+def main(argv: list[str]) -> int:
+    chapters = toc_chapters()
+    if argv:
+        chapters = [c for c in chapters if c.stem in argv]
+    os.environ.setdefault("BKEDIFF_PROFILE", "ci")
+    with tempfile.TemporaryDirectory(prefix="bkediff_nb_") as tmp:
+        notebooks = []
+        for ch in chapters:
+            out = Path(tmp) / (ch.stem + ".ipynb")
+            subprocess.run([sys.executable, "-m", "jupytext", "--quiet", "--to", "ipynb", "-o", str(out), str(ch)],
+                           check=True)
+            notebooks.append(str(out))
+        cmd = [sys.executable, "-m", "pytest", "--nbval-lax", "--nbval-current-env", "--nbval-cell-timeout=900",
+               "-p", "no:cacheprovider", "-o", "testpaths=", *notebooks]
+        print("running", len(notebooks), "chapter notebooks under BKEDIFF_PROFILE=" + os.environ["BKEDIFF_PROFILE"])
+        return subprocess.run(cmd, cwd=tmp).returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
