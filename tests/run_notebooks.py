@@ -35,8 +35,8 @@ def toc_chapters() -> list[Path]:
 
 def main(argv: list[str]) -> int:
     chapters = toc_chapters()
-    if argv:
-        chapters = [c for c in chapters if c.stem in argv]
+    if argv:  # chapter stems of the toc, or paths of chapter files (also ones not yet in the toc)
+        chapters = [c for c in chapters if c.stem in argv] + [Path(a).resolve() for a in argv if a.endswith(".md")]
     os.environ.setdefault("BKEDIFF_PROFILE", "ci")
     with tempfile.TemporaryDirectory(prefix="bkediff_nb_") as tmp:
         notebooks = []
