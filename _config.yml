@@ -3,7 +3,7 @@ title: "Kolmogorov Regression for Robust Diffusion Policies: a reproduction"
 author: the bkediff_minimal developers
 copyright: "2026"
 only_build_toc_files: true
-exclude_patterns: [".venv/*", "_build/*", "_artifacts/*", "results/*", "tests/*", "benchmarks/*", "README.md", "**.ipynb_checkpoints"]
+exclude_patterns: [".venv/*", "_build/*", "_artifacts/*", "results/*", "tests/*", "benchmarks/*", "notes/*", "bkediff_minimal/*", ".pytest_cache/*", ".ci/*", "README.md", "**.ipynb_checkpoints"]
 
 execute:
   # Jupyter Book's cache keys on cell source only; the library's artifact cache (_artifacts/) keys on config and
@@ -28,6 +28,7 @@ sphinx:
     bibtex_reference_style: author_year
     nb_execution_raise_on_error: true
     nb_merge_streams: true
+    nb_render_markdown_format: myst
     suppress_warnings: ["mystnb.unknown_mime_type"]
     mathjax3_config:
       tex:

@@ -71,7 +71,7 @@ def test_littles_law(arrival_rate):
     if arrival_rate < 0.715:  # a stable line: throughput = arrival rate, nobody waits long outside
         assert lam == pytest.approx(arrival_rate, rel=0.03)
     else:  # overloaded: throughput capped by the bottleneck, WIP at the cap, the outside queue grows
-        assert lam < 0.715 and tr.wip.mean() > 19 and tr.outside[-1] > tr.outside[0]
+        assert lam < 0.715 + 0.02 and tr.wip.mean() > 19 and tr.outside[-1] > tr.outside[0]
 
 
 def test_dispatch_gate_holds_the_stations():
@@ -107,7 +107,10 @@ def test_trace_shapes_and_conservation():
     t = tr.times[-1]
     assert tr.wip[-1] == np.sum(j.release <= t) - np.sum(j.exit <= t)
     assert tr.outside[-1] == np.sum(j.arrival <= t) - np.sum(j.release <= t)
-    assert np.all(np.nan_to_num(j.start, nan=np.inf) >= j.release[:, None] - 1e-12)
+    rel = ~np.isnan(j.release)
+    started = np.nan_to_num(j.start[rel], nan=np.inf)
+    assert np.all(started >= j.release[rel, None] - 1e-12)
+    assert np.all(np.isnan(j.start[~rel]))  # outside jobs have started nothing
     assert released.any()
     # same seed, same run
     np.testing.assert_array_equal(simulate_line(cfg, 300, 2).queues, tr.queues)

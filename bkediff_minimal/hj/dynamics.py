@@ -49,7 +49,7 @@ class FiniteControlDynamics:
     def velocity_at(self, x, u) -> np.ndarray:
         """f at one state `x` (shape ``(ndim,)``) under one control `u`."""
         x = np.asarray(x, float)
-        return np.asarray(self.f(x.reshape(-1, *([1] * 0)), np.asarray(u, float)), float).reshape(x.shape)
+        return np.broadcast_to(np.asarray(self.f(x, np.asarray(u, float)), float), x.shape).copy()
 
     def hamiltonian(self, p: np.ndarray, velocities: np.ndarray) -> np.ndarray:
         """H = opt_u p . f(x, u) at every node, for costates `p` of shape ``(ndim, *shape)``."""

@@ -107,4 +107,6 @@ class Grid:
 def uniform_grid(lo, hi, shape, boundary=()) -> Grid:
     """`Grid` from sequences (or scalars for a 1-D grid)."""
     as_t = lambda v: tuple(np.atleast_1d(v).tolist())
-    return Grid(as_t(lo), as_t(hi), as_t(shape), tuple([boundary] if isinstance(boundary, str) else boundary))
+    shape = as_t(shape)
+    bnd = (boundary,) * len(shape) if isinstance(boundary, str) else tuple(boundary)
+    return Grid(as_t(lo), as_t(hi), shape, bnd)
