@@ -135,3 +135,18 @@ def test_cli_report(capsys, monkeypatch):
     assert main(["report"]) == 0
     out = capsys.readouterr().out
     assert "T1" in out and "M16" in out
+
+
+def test_recorded_provenance_and_staleness():
+    from bkediff_minimal.experiments.recorded import is_stale, machine_description, read_provenance, write_provenance
+
+    assert machine_description()["cores"] >= 1
+    assert is_stale("toy")  # nothing recorded yet
+    write_provenance("toy", ToyConfig.for_profile("ci"), ["bkediff_minimal.losses"], wall_s=1.5)
+    prov = read_provenance("toy")
+    assert prov["config"]["n"] == 2 and prov["wall_s"] == 1.5 and not is_stale("toy")
+    prov["source_hash"] = "f" * 16
+    from bkediff_minimal.paths import results_root
+
+    (results_root() / "toy" / "provenance.json").write_text(json.dumps(prov))
+    assert is_stale("toy")
