@@ -97,8 +97,10 @@ class NoiseSchedule:
         return i.to(s.dtype) + (s - s0) / (s1 - s0)
 
 
-def _bcast(v: torch.Tensor, t: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """schedule values at steps t, shaped to broadcast against a (B, t_p, d) tensor."""
+def _bcast(v: torch.Tensor, t, like: torch.Tensor):
+    """schedule values at steps t, shaped to broadcast against a (B, t_p, d) tensor (a float for an int t)."""
+    if isinstance(t, int):  # the samplers' path: one step for the whole batch
+        return float(v[t])
     out = v.to(like.device)[t].to(like.dtype)
     return out.view(-1, *([1] * (like.ndim - 1)))
 
@@ -122,7 +124,7 @@ def q_sample(x0: torch.Tensor, t: torch.Tensor, noise: GaussianNoise, schedule: 
 def predict_x0(x_t: torch.Tensor, eps: torch.Tensor, t: torch.Tensor, schedule: NoiseSchedule) -> torch.Tensor:
     """Clean-sample estimate x0_hat = (x_t - sqrt(1-abar_t) eps) / sqrt(abar_t) (inverse of the marginal)."""
     ab = _bcast(schedule.alphas_cumprod, t, x_t)
-    return (x_t - (1 - ab).sqrt() * eps) / ab.sqrt()
+    return (x_t - (1 - ab) ** 0.5 * eps) / ab**0.5
 
 
 def posterior(x_t: torch.Tensor, x0: torch.Tensor, t: torch.Tensor, schedule: NoiseSchedule):
@@ -130,7 +132,7 @@ def posterior(x_t: torch.Tensor, x0: torch.Tensor, t: torch.Tensor, schedule: No
 
     beta_tilde has shape (B, 1, 1); the covariance is beta_tilde times the noise covariance C.
     """
-    t = schedule.check_steps(t)
+    t = t if isinstance(t, int) else schedule.check_steps(t)
     mu = _bcast(schedule.posterior_coef_x0, t, x_t) * x0 + _bcast(schedule.posterior_coef_xt, t, x_t) * x_t
     return mu, _bcast(schedule.posterior_variance, t, x_t)
 
@@ -175,27 +177,36 @@ def ddpm_sample(eps_model: EpsModel, shape, noise: GaussianNoise, schedule: Nois
     for t in range(schedule.num_train_timesteps - 1, -1, -1):
         tt = _steps(B, t, x.device)
         eps = eps_model(x, tt, cond).to(dtype)
-        x0 = _clip(predict_x0(x, eps, tt, schedule), clip_sample)
-        mu, var = posterior(x, x0, tt, schedule)
-        x = mu + var.sqrt() * rev.sample(x.shape, generator=generator).to(dtype) if t > 0 else mu
+        x0 = _clip(predict_x0(x, eps, t, schedule), clip_sample)
+        mu, var = posterior(x, x0, t, schedule)
+        x = mu + var**0.5 * rev.sample(x.shape, generator=generator).to(dtype) if t > 0 else mu
         x0s.append(x0), xs.append(x), ts.append(t)
     if return_chain:
         return x, {"x0_hat": torch.stack(x0s), "x": torch.stack(xs), "t": torch.tensor(ts)}
     return x
 
 
-def ddim_timesteps(schedule: NoiseSchedule, num_inference_steps: int) -> list[int]:
-    """Diffusers' 'leading' spacing: t_k = k * (N // n), k = n-1..0 (e.g. 90, 80, ..., 0 for n = 10)."""
-    n = int(num_inference_steps)
-    if not 1 <= n <= schedule.num_train_timesteps:
-        raise ValueError(f"num_inference_steps must lie in [1, {schedule.num_train_timesteps}], got {num_inference_steps!r}")
-    step = schedule.num_train_timesteps // n
-    return [k * step for k in range(n - 1, -1, -1)]
+def ddim_timesteps(schedule: NoiseSchedule, num_inference_steps: int, spacing: str = "leading") -> list[int]:
+    """Inference steps, as diffusers' ``timestep_spacing``.
+
+    'leading' (diffusers' default, used by Diffusion Policy): t_k = k (N // n), k = n-1..0, e.g. 90, 80, ..., 0 for
+    n = 10 -- the chain starts from N(0, C) at t = 90, where abar is not yet ~0 (a small mismatch).
+    'trailing': t_k = round(N - k N / n) - 1, e.g. 99, 89, ..., 9: starts at the last training step.
+    """
+    n, N = int(num_inference_steps), schedule.num_train_timesteps
+    if not 1 <= n <= N:
+        raise ValueError(f"num_inference_steps must lie in [1, {N}], got {num_inference_steps!r}")
+    if spacing == "leading":
+        return [k * (N // n) for k in range(n - 1, -1, -1)]
+    if spacing == "trailing":
+        return [int(round(N - k * N / n)) - 1 for k in range(n)]
+    raise ValueError(f"spacing must be 'leading' or 'trailing', got {spacing!r}")
 
 
 @torch.no_grad()
 def ddim_sample(eps_model: EpsModel, shape, noise: GaussianNoise, schedule: NoiseSchedule, cond=None,
-                num_inference_steps: int = 10, eta: float = 0.0, generator: torch.Generator | None = None,
+                num_inference_steps: int = 10, eta: float = 0.0, spacing: str = "leading",
+                generator: torch.Generator | None = None,
                 clip_sample: float | None = None, reverse_noise: GaussianNoise | None = None,
                 return_chain: bool = False, x_T: torch.Tensor | None = None, dtype: torch.dtype = torch.float32):
     """DDIM (Song et al. 2021, eq. 12) with colored noise; eta = 0 is deterministic, eta = 1 matches DDPM's variance.
@@ -208,13 +219,13 @@ def ddim_sample(eps_model: EpsModel, shape, noise: GaussianNoise, schedule: Nois
     rev = noise if reverse_noise is None else reverse_noise
     x = _start(shape, noise, generator, dtype, x_T)
     B = x.shape[0]
-    steps = ddim_timesteps(schedule, num_inference_steps)
+    steps = ddim_timesteps(schedule, num_inference_steps, spacing)
     ab = schedule.alphas_cumprod
     x0s, xs = [], [x]
     for k, t in enumerate(steps):
         tt = _steps(B, t, x.device)
         eps = eps_model(x, tt, cond).to(dtype)
-        x0 = _clip(predict_x0(x, eps, tt, schedule), clip_sample)
+        x0 = _clip(predict_x0(x, eps, t, schedule), clip_sample)
         a_t = float(ab[t])
         a_prev = float(ab[steps[k + 1]]) if k + 1 < len(steps) else 1.0
         var = eta**2 * (1 - a_prev) / (1 - a_t) * (1 - a_t / a_prev)
@@ -247,7 +258,7 @@ def algorithm1_sample(eps_model: EpsModel, shape, noise: GaussianNoise, schedule
     for t in range(schedule.num_train_timesteps - 1, -1, -1):
         tt = _steps(B, t, x.device)
         eps = eps_model(x, tt, cond).to(dtype)
-        x0s.append(predict_x0(x, eps, tt, schedule))
+        x0s.append(predict_x0(x, eps, t, schedule))
         x = (x - math.sqrt(1 - float(ab[t])) * eps) / math.sqrt(float(abp[t]))
         if t > 0:
             x = x + math.sqrt(1 - float(abp[t])) * rev.sample(x.shape, generator=generator).to(dtype)
@@ -309,7 +320,14 @@ class GaussianDenoiser:
         if self.schedule is None:
             raise ValueError("GaussianDenoiser needs a schedule to be called with integer steps")
         t = self.schedule.check_steps(t)
-        return self.eps_s(x_t, self.schedule.s[t])
+        # samplers call with one step for the whole batch: one gain per distinct step, not per sample
+        steps, inv = torch.unique(t, return_inverse=True)
+        G = self._gain(self.schedule.alphas_cumprod[steps])[inv]
+        xf = x_t.reshape(x_t.shape[0], -1).to(torch.float64)
+        out = (G @ xf[..., None])[..., 0]
+        if self.perturb:
+            out = out + self.perturb * torch.tanh(xf)
+        return out.reshape(x_t.shape).to(x_t.dtype)
 
     def posterior_mean(self, x: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
         """h(x, s) = E[x_0 | x_s = x] = (x - sqrt(1-e^{-s}) eta_hat) / e^{-s/2} (Tweedie)."""
@@ -318,9 +336,57 @@ class GaussianDenoiser:
         return (x - b * self.eps_s(x, s)) / torch.exp(-s / 2).view(-1, 1, 1)
 
 
+class GaussianMixtureDenoiser:
+    """The exact epsilon-predictor for a Gaussian mixture x_0 ~ sum_k pi_k N(m_k, Sigma_k) (flattened chunks).
+
+    Given component k, x_t ~ N(a m_k, S_k), S_k = a^2 Sigma_k + b^2 Cn, and E[eta | x_t, k] = b Cn S_k^{-1}
+    (x_t - a m_k); the responsibilities r_k(x_t) ∝ pi_k N(x_t; a m_k, S_k) mix them:
+    eta_hat = sum_k r_k E[eta | x_t, k]. Non-linear in x (unlike the single Gaussian), so it exercises every term
+    of the Kolmogorov residual, the Hessian trace included. Same call interface as `GaussianDenoiser`.
+    """
+
+    def __init__(self, means, covs, weights, noise: GaussianNoise, schedule: NoiseSchedule | None = None, d: int = 1):
+        self.m = torch.as_tensor(np.asarray(means), dtype=torch.float64)
+        self.Sig = torch.as_tensor(np.asarray(covs), dtype=torch.float64)
+        w = torch.as_tensor(np.asarray(weights), dtype=torch.float64)
+        self.t_p, self.d = noise.t_p, int(d)
+        n = self.t_p * self.d
+        K = self.m.shape[0]
+        if self.m.shape != (K, n) or self.Sig.shape != (K, n, n) or w.shape != (K,):
+            raise ValueError(f"means (K, {n}), covs (K, {n}, {n}) and weights (K,) expected; got "
+                             f"{tuple(self.m.shape)}, {tuple(self.Sig.shape)}, {tuple(w.shape)}")
+        if bool(torch.any(w <= 0)):
+            raise ValueError("weights must be > 0")
+        self.logw = torch.log(w / w.sum())
+        self.Cn = full_covariance(noise, self.d)
+        self.schedule = schedule
+
+    def eps_s(self, x: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        B = x.shape[0]
+        s = torch.as_tensor(s, dtype=torch.float64).expand(B) if not torch.is_tensor(s) or s.ndim == 0 else s
+        abar = torch.exp(-s.to(torch.float64))
+        a, b = abar.sqrt(), (1 - abar).sqrt()
+        xf = x.reshape(B, -1).to(torch.float64)
+        S = abar[:, None, None, None] * self.Sig[None] + (1 - abar)[:, None, None, None] * self.Cn  # (B, K, n, n)
+        r = xf[:, None, :] - a[:, None, None] * self.m[None]  # (B, K, n)
+        Lc = torch.linalg.cholesky(S)
+        wv = torch.cholesky_solve(r[..., None], Lc)[..., 0]  # S^{-1} r
+        logdet = 2 * torch.log(torch.diagonal(Lc, dim1=-2, dim2=-1)).sum(-1)
+        logp = self.logw[None] - 0.5 * (r * wv).sum(-1) - 0.5 * logdet
+        resp = torch.softmax(logp, dim=-1)  # (B, K)
+        eps_k = b[:, None, None] * (wv @ self.Cn)  # Cn symmetric: (Cn S^{-1} r)^T = r^T S^{-1} Cn
+        return (resp[..., None] * eps_k).sum(1).reshape(x.shape).to(x.dtype)
+
+    def __call__(self, x_t: torch.Tensor, t: torch.Tensor, cond=None) -> torch.Tensor:
+        if self.schedule is None:
+            raise ValueError("GaussianMixtureDenoiser needs a schedule to be called with integer steps")
+        t = self.schedule.check_steps(t)
+        return self.eps_s(x_t, self.schedule.s[t])
+
+
 def exact_output_covariance(method: str, denoiser: GaussianDenoiser, schedule: NoiseSchedule,
                             reverse_noise: GaussianNoise | None = None, num_inference_steps: int = 10,
-                            ddim_eta: float = 0.0) -> torch.Tensor:
+                            ddim_eta: float = 0.0, spacing: str = "leading") -> torch.Tensor:
     """Exact covariance of the sampler's output when driven by the (unperturbed) Gaussian denoiser.
 
     Every step is linear, x_prev = A x + w with w ~ N(0, Q), so P_prev = A P A^T + Q from P = Cn at the start.
@@ -352,7 +418,7 @@ def exact_output_covariance(method: str, denoiser: GaussianDenoiser, schedule: N
                 Q = (1 - a_prev) * Cr if t > 0 else 0 * Cr
             P = A @ P @ A.T + Q
     elif method == "ddim":
-        steps = ddim_timesteps(schedule, num_inference_steps)
+        steps = ddim_timesteps(schedule, num_inference_steps, spacing)
         for k, t in enumerate(steps):
             G, a = gain(t), float(ab[t])
             a_prev = float(ab[steps[k + 1]]) if k + 1 < len(steps) else 1.0

@@ -176,6 +176,16 @@ def mercer_spectrum(K, t, rule: str = "trapezoid") -> MercerSpectrum:
     return MercerSpectrum(t=t, weights=w, eigenvalues=_check_eigenvalues(lam), eigenfunctions=E)
 
 
+def nystrom_eigenvalues(K, t, rule: str = "trapezoid") -> np.ndarray:
+    """The Nyström eigenvalues of `mercer_spectrum` alone (descending), without the eigenfunctions (cheaper)."""
+    t = _check_grid(t)
+    K = _check_square_symmetric(K)
+    if K.shape[0] != t.size:
+        raise ValueError(f"K is {K.shape[0]}x{K.shape[0]} but the grid t has {t.size} points")
+    s = np.sqrt(quadrature_weights(t, rule))
+    return _check_eigenvalues(np.linalg.eigvalsh(s[:, None] * K * s[None, :])[::-1])
+
+
 def matern_spectrum(t_p: int, nu: float = 1.5, length_scale: float = 0.3, variance: float = 1.0,
                     rule: str = "trapezoid") -> MercerSpectrum:
     """Nyström spectrum of the Matérn-nu covariance on the grid t_i = i/(t_p - 1) of [0, 1]."""
@@ -308,3 +318,78 @@ def cameron_martin_norm_sq_gram(h, K, max_jitter: float = 1e-2) -> np.ndarray | 
 
 def _tri_solve(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     return solve_triangular(L, B, lower=True)
+
+
+# ------------------------------------------------------------------- Cameron-Martin theorem, regularity
+def shift_kl(h, K, max_jitter: float = 1e-2) -> np.ndarray | float:
+    """KL(N(h, K) || N(0, K)) = h^T K^{-1} h / 2 on the grid: the discrete face of the Cameron-Martin theorem
+    (N(h, C) and N(0, C) are equivalent iff h is in the Cameron-Martin space, and then the KL divergence is
+    ||h||_{H_C}^2 / 2; otherwise they are mutually singular and the grid KL grows without bound)."""
+    return 0.5 * cameron_martin_norm_sq_gram(h, K, max_jitter=max_jitter)
+
+
+def shift_total_variation(h, K, max_jitter: float = 1e-2) -> np.ndarray | float:
+    """Total variation distance sup_A |N(h, K)(A) - N(0, K)(A)| = 2 Phi(||h||_K / 2) - 1 (the two Gaussians differ
+    only along the whitened direction K^{-1/2} h); -> 1 (mutual singularity) as the discrete CM norm diverges."""
+    from scipy.special import erf
+
+    r = np.sqrt(cameron_martin_norm_sq_gram(h, K, max_jitter=max_jitter))
+    return erf(r / (2 * np.sqrt(2)))  # 2 Phi(r/2) - 1 = erf(r / (2 sqrt 2))
+
+
+def gaussian_kl(cov0, cov1, mean0=None, mean1=None, max_jitter: float = 1e-2) -> float:
+    """KL(N(m0, S0) || N(m1, S1)) = [tr(S1^{-1} S0) - n + (m1 - m0)^T S1^{-1} (m1 - m0) + log det S1 - log det S0]/2,
+    through Cholesky factors (for comparing noise laws, e.g. a white-noise step against a colored one)."""
+    S0 = _check_square_symmetric(cov0, "cov0")
+    S1 = _check_square_symmetric(cov1, "cov1")
+    if S0.shape != S1.shape:
+        raise ValueError(f"cov0 and cov1 must have the same shape, got {S0.shape} and {S1.shape}")
+    n = S0.shape[0]
+    L0, _ = stable_cholesky(S0, max_jitter=max_jitter, name="cov0")
+    L1, _ = stable_cholesky(S1, max_jitter=max_jitter, name="cov1")
+    A = _tri_solve(L1, L0)  # L1^{-1} L0: tr(S1^{-1} S0) = ||A||_F^2
+    dm = np.zeros(n) if mean0 is None and mean1 is None else (
+        (np.zeros(n) if mean1 is None else np.asarray(mean1, float)) - (np.zeros(n) if mean0 is None else np.asarray(mean0, float)))
+    z = _tri_solve(L1, dm[:, None])[:, 0]
+    logdet = 2 * (np.sum(np.log(np.diag(L1))) - np.sum(np.log(np.diag(L0))))
+    return float(0.5 * (np.sum(A**2) - n + z @ z + logdet))
+
+
+def _time_axis(x, t) -> tuple[np.ndarray, np.ndarray]:
+    t = _check_grid(t)
+    x = np.asarray(x, dtype=float)
+    axis = 0 if x.ndim == 1 else -2
+    if x.shape[axis] != t.size:
+        raise ValueError(f"x must have the time axis of length t_p={t.size} ({'axis 0' if axis == 0 else 'axis -2'}), "
+                         f"got shape {x.shape}")
+    return x, t
+
+
+def quadratic_variation(x, t) -> np.ndarray | float:
+    """Sum of squared increments sum_i (x_{i+1} - x_i)^2 over the grid (time axis 0 for 1-D x, else -2, channels
+    summed). -> 0 like the grid step for C^1 paths, -> 1 for a Brownian path on [0, 1], and grows like t_p for
+    independent per-point noise."""
+    x, t = _time_axis(x, t)
+    d = np.diff(x, axis=0 if x.ndim == 1 else -2)
+    return float(np.sum(d**2)) if x.ndim == 1 else np.sum(d**2, axis=(-2, -1))
+
+
+def h1_seminorm_sq(x, t) -> np.ndarray | float:
+    """Dirichlet energy int x'(t)^2 dt by finite differences, sum_i (x_{i+1} - x_i)^2 / (t_{i+1} - t_i): finite in
+    the limit iff the path is in the Sobolev space H^1 (Matérn-3/2 samples are; white per-point noise is not)."""
+    x, t = _time_axis(x, t)
+    d = np.diff(x, axis=0 if x.ndim == 1 else -2)
+    dt = np.diff(t)
+    if x.ndim == 1:
+        return float(np.sum(d**2 / dt))
+    return np.sum(d**2 / dt[:, None], axis=(-2, -1))
+
+
+def growth_exponent(sizes, values) -> float:
+    """Slope p of the log-log least-squares fit values ~ sizes^p (how a quantity scales with the resolution)."""
+    sizes, values = np.asarray(sizes, dtype=float), np.asarray(values, dtype=float)
+    if sizes.shape != values.shape or sizes.ndim != 1 or sizes.size < 2:
+        raise ValueError(f"sizes and values must be 1-D arrays of the same length >= 2, got {sizes.shape}, {values.shape}")
+    if np.any(sizes <= 0) or np.any(values <= 0):
+        raise ValueError("sizes and values must be > 0 for a log-log fit")
+    return float(np.polyfit(np.log(sizes), np.log(values), 1)[0])

@@ -108,10 +108,11 @@ def safe_fraction(values: np.ndarray) -> float:
 
 
 def envelope(horizons, *, model: DispatchModel = DispatchModel(), dynamics: str = "public", n: int = 101,
-             q_max: float = 25.0, order: int = 2, rk: int = 2, scheme: str = "upwind", cfl: float = 0.75) -> Solution:
+             q_max: float = 25.0, order: int = 1, rk: int = 1, scheme: str = "upwind", cfl: float = 0.75) -> Solution:
     """The avoid tube V(., T) on the n x n (q_c, q_d) grid at each horizon T of `horizons` (in time steps).
 
-    `dynamics`: ``"public"``, ``"paper"`` (u gates release) or ``"paper_uncontrolled"``.
+    `dynamics`: ``"public"``, ``"paper"`` (u gates release) or ``"paper_uncontrolled"``. The default scheme is
+    the monotone first-order upwind one (it keeps the comparison principle: more controls never shrink the set).
     """
     makers = {"public": lambda: public_dynamics(model),
               "paper": lambda: paper_text_dynamics(model, True),
@@ -131,8 +132,8 @@ class EnvelopeConfig(ExperimentConfig):
     q_max: float = 25.0
     horizon_max: float = 60.0  # time steps (the rates are per step)
     n_horizons: int = 61
-    order: int = 2
-    rk: int = 2
+    order: int = 1  # monotone first-order upwind: exact on this piecewise-linear problem away from its kink
+    rk: int = 1
     timing_repeats: int = 3
     SIZES: ClassVar[dict] = {"ci": dict(n_horizons=13, timing_repeats=1), "book": {}, "paper": {}}
 

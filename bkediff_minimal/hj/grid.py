@@ -71,27 +71,35 @@ class Grid:
         last, before = np.take(values, [-1], axis), np.take(values, [-2], axis)
         k = np.arange(width, 0, -1).reshape([-1 if a == axis else 1 for a in range(values.ndim)])
         left = first + k * (first - second)  # k = width .. 1 nodes left of the edge
-        right = last + k[::-1] * (last - before)
+        right = last + np.flip(k, axis) * (last - before)
         return np.concatenate([left, values, right], axis=axis)
 
-    def interpolate(self, values: np.ndarray, point) -> float:
-        """Multilinear interpolation of node `values` at one `point` (clipped to the grid box)."""
+    def interpolate(self, values: np.ndarray, point):
+        """Multilinear interpolation of node `values` at one `point` (clipped to the grid box).
+
+        `values` has shape ``grid.shape`` (returns a float) or ``(k, *grid.shape)`` (returns ``(k,)``).
+        """
         point = np.asarray(point, float)
         if point.shape != (self.ndim,):
             raise ValueError(f"point has shape {point.shape}; expected ({self.ndim},)")
+        values = np.asarray(values)
+        if values.shape[values.ndim - self.ndim:] != self.shape:
+            raise ValueError(f"values has shape {values.shape}; its trailing axes must be the grid's {self.shape}")
         idx, w = [], []
         for x, l, dx, n in zip(point, self.lo, self.spacing, self.shape):
-            s = np.clip((x - l) / dx, 0.0, n - 1.0)
+            s = min(max((x - l) / dx, 0.0), n - 1.0)
             i = min(int(s), n - 2)
             idx.append(i)
             w.append(s - i)
         out = 0.0
         for corner in range(2 ** self.ndim):
             bits = [(corner >> a) & 1 for a in range(self.ndim)]
-            weight = np.prod([wa if b else 1.0 - wa for wa, b in zip(w, bits)])
+            weight = 1.0
+            for wa, b in zip(w, bits):
+                weight *= wa if b else 1.0 - wa
             if weight:
-                out += weight * values[tuple(i + b for i, b in zip(idx, bits))]
-        return float(out)
+                out = out + weight * values[(Ellipsis, *[i + b for i, b in zip(idx, bits)])]
+        return float(out) if values.ndim == self.ndim else np.asarray(out, float) * np.ones(values.shape[0])
 
     def gradient(self, values: np.ndarray) -> np.ndarray:
         """Central-difference gradient at every node (one-sided at an extrapolated edge), ``(ndim, *shape)``."""

@@ -48,7 +48,10 @@ def one_sided_derivatives(grid: Grid, values: np.ndarray, order: int = 1) -> tup
         w = order  # ghost width
         p = grid.pad(values, a, w)
         n = values.shape[a]
-        sl = lambda k: np.take(p, range(w + k, w + k + n), a)  # V_{i+k}
+        def sl(k, p=p, a=a, w=w, n=n):  # V_{i+k} as a view
+            idx = [slice(None)] * p.ndim
+            idx[a] = slice(w + k, w + k + n)
+            return p[tuple(idx)]
         d_minus = (sl(0) - sl(-1)) / dx
         d_plus = (sl(1) - sl(0)) / dx
         if order == 2:

@@ -1,0 +1,97 @@
+"""Evaluation of the two WIP forecasters on the same test windows: RMSE (in jobs, over the WIP cap, over the
+targets' standard deviation, in z units), starvation-event recall and precision, and the coverage of the
+InfDiff sample fan. A starvation event (chapter "WIP forecasting") is a station's queue empty at
+``cfg.starvation_run`` or more consecutive snapshots of the 16-step horizon; the literal "hits 0" event is also
+reported. The point forecast of InfDiff is the mean of its sample paths; its event forecast is "at least half
+the sample paths have the event".
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..experiments.artifacts import cached
+from .configs import ForecastConfig
+from .datasets import WindowSplits, starvation_events
+from .forecasters import MODULES, _tensors, load_forecasters, make_splits, sample_paths, train_forecasters
+
+
+def rmse_metrics(pred_jobs: np.ndarray, truth_jobs: np.ndarray, splits: WindowSplits, wip_cap: int) -> dict:
+    """RMSE in jobs (overall and per station), normalized by the WIP cap and by the test targets' std."""
+    err = pred_jobs - truth_jobs
+    rmse = float(np.sqrt(np.mean(err**2)))
+    per_station = np.sqrt(np.mean(err**2, axis=(0, 1)))
+    per_step = np.sqrt(np.mean(err**2, axis=(0, 2)))
+    z_rmse = float(np.sqrt(np.mean((err / splits.std) ** 2)))
+    return {"rmse": rmse, "rmse_over_cap": rmse / wip_cap, "rmse_over_std": rmse / float(truth_jobs.std()),
+            "rmse_z": z_rmse, "rmse_per_station": per_station.tolist(), "rmse_per_step": per_step.tolist()}
+
+
+def event_metrics(pred_events: np.ndarray, true_events: np.ndarray) -> dict:
+    """Recall, precision and F1 of predicted events against the events of the true future (all stations)."""
+    p, t = np.asarray(pred_events, bool), np.asarray(true_events, bool)
+    tp, fp, fn = np.sum(p & t), np.sum(p & ~t), np.sum(~p & t)
+    recall = tp / max(tp + fn, 1)
+    precision = tp / max(tp + fp, 1)
+    f1 = 2 * precision * recall / max(precision + recall, 1e-12)
+    return {"recall": float(recall), "precision": float(precision), "f1": float(f1), "base_rate": float(t.mean()),
+            "n_events": int(t.sum())}
+
+
+def run_forecasting(cfg: ForecastConfig, refresh: bool = False) -> dict:
+    """Train both forecasters (cached) and evaluate them on the same test windows."""
+
+    trained = train_forecasters(cfg)
+
+    def compute(work: Path) -> dict:
+        splits, _ = make_splits(cfg)
+        line = cfg.line_config()
+        diff, lstm = load_forecasters(cfg, trained)
+
+        tp, _ = _tensors(splits, "test")
+        truth = splits.test.future
+        with torch.no_grad():
+            lstm_pred = splits.denormalize(lstm(tp).numpy())
+        t0 = time.perf_counter()
+        paths = splits.denormalize(sample_paths(diff, tp, cfg, cfg.n_samples, seed=cfg.seed + 1).numpy())
+        sample_s = time.perf_counter() - t0
+        diff_pred = paths.mean(1)
+        last = np.repeat(splits.test.past[:, -1:], cfg.horizon, axis=1)  # persistence: the last snapshot
+        train_mean = np.broadcast_to(splits.mean, truth.shape)
+
+        true_ev = starvation_events(truth, cfg.starvation_run)
+        p_event = starvation_events(paths, cfg.starvation_run).mean(1)  # fraction of sample paths with an event
+        ev = {
+            "infdiff_paths": event_metrics(p_event >= 0.5, true_ev),
+            "infdiff_mean": event_metrics(starvation_events(diff_pred, cfg.starvation_run), true_ev),
+            "lstm": event_metrics(starvation_events(lstm_pred, cfg.starvation_run), true_ev),
+            "persistence": event_metrics(starvation_events(last, cfg.starvation_run), true_ev),
+        }
+        lit_true = starvation_events(truth, 1)  # the literal event: the queue hits 0 within the horizon
+        ev_lit = {
+            "infdiff_paths": event_metrics(starvation_events(paths, 1).mean(1) >= 0.5, lit_true),
+            "lstm": event_metrics(starvation_events(lstm_pred, 1), lit_true),
+            "always": event_metrics(np.ones_like(lit_true), lit_true),
+        }
+        cover = np.mean((truth >= np.percentile(paths, 10, axis=1)) & (truth <= np.percentile(paths, 90, axis=1)))
+        n_fan = min(8, len(truth))
+        return {
+            "metrics": {name: rmse_metrics(p, truth, splits, line.wip_cap)
+                        for name, p in (("infdiff", diff_pred), ("lstm", lstm_pred), ("persistence", last),
+                                        ("train_mean", train_mean))},
+            "events": ev, "events_literal": ev_lit, "coverage_10_90": float(cover),
+            "infdiff_info": trained["infdiff_info"], "lstm_info": trained["lstm_info"],
+            "train_s": {**trained["train_s"], "sampling": sample_s},
+            "n_windows": {k: len(getattr(splits, k)) for k in ("train", "val", "test")},
+            "bounds": {k: list(map(int, v)) for k, v in splits.bounds.items()},
+            "mean": splits.mean, "std": splits.std,
+            "fan_past": splits.test.past[:n_fan], "fan_truth": truth[:n_fan], "fan_paths": paths[:n_fan],
+            "fan_lstm": lstm_pred[:n_fan],
+            "test_truth_first": truth[:, 0], "test_lstm": lstm_pred, "test_infdiff": diff_pred, "test_truth": truth,
+        }
+
+    return cached("conwip_forecast_eval", cfg, MODULES + ["bkediff_minimal.conwip.forecast_eval"], compute,
+                  refresh=refresh)

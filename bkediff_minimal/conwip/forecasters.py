@@ -1,0 +1,211 @@
+"""WIP forecasters on the same windows: the paper's InfDiff forecaster and an LSTM baseline.
+
+*InfDiff* (the paper's "Experiment 1"): Diffusion Policy's ``ConditionalUnet1D`` denoises the z-scored future
+(horizon 16, 6 stations) conditioned on the flattened z-scored past window (8 x 6 = 48 numbers). Forward noise is
+Matérn-3/2 colored over the horizon, ``ColoredNoise(16, length_scale=0.25, variance=2.0)`` on t_i = i/15
+(substitution I); the loss is the Cameron-Martin loss ||L^{-1}(eta_theta - eta)||^2 / (t_p d) (substitution II);
+samples come from DDIM with eta = 1 and the same colored reverse noise (substitution III) or from full DDPM.
+The point forecast is the mean of the sample paths; the paths themselves give event probabilities.
+
+*LSTM* (the paper's "LSTM+CONWIP" forecaster): ``LSTMForecaster`` maps the past window to the whole 16-step
+forecast at once, trained with MSE on the same z-scored windows.
+
+Both train with AdamW on random mini-batches of the training windows, keep the weights of the best validation
+loss (the CM loss for InfDiff, as the paper's "best validation Cameron-Martin loss"; MSE for the LSTM), run on one
+thread (with two cores shared by other jobs, two threads were ~10x slower here), and checkpoint so an interrupted
+run resumes.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample, q_sample
+from ..experiments.artifacts import Checkpointer, cached, load_state_dict, save_state_dict
+from ..experiments.progress import progress
+from ..losses import cameron_martin_loss, mse_loss
+from ..nets import ConditionalUnet1D, LSTMForecaster
+from ..noise import ColoredNoise
+from .configs import ForecastConfig
+from .datasets import WindowSplits, simulate_splits
+
+MODULES = ["bkediff_minimal.conwip.line", "bkediff_minimal.conwip.datasets", "bkediff_minimal.conwip.forecasters",
+           "bkediff_minimal.nets", "bkediff_minimal.noise",
+           "bkediff_minimal.losses", "bkediff_minimal.diffusion", "bkediff_minimal.kernels"]
+
+
+# ------------------------------------------------------------------------------------------- builders
+def forecast_noise(cfg: ForecastConfig) -> ColoredNoise:
+    """The forecaster's noise: Matérn-3/2 over the horizon grid t_i = i/(H-1) (DESIGN.md: l = 0.25, sigma^2 = 2)."""
+    return ColoredNoise(cfg.horizon, length_scale=cfg.length_scale, variance=cfg.variance)
+
+
+def make_infdiff(cfg: ForecastConfig, n_stations: int = 6) -> ConditionalUnet1D:
+    return ConditionalUnet1D(n_stations, cfg.past * n_stations, diffusion_step_embed_dim=cfg.step_embed_dim,
+                             down_dims=cfg.down_dims, kernel_size=cfg.kernel_size)
+
+
+def make_lstm(cfg: ForecastConfig, n_stations: int = 6) -> LSTMForecaster:
+    return LSTMForecaster(n_stations, hidden=cfg.lstm_hidden, horizon=cfg.horizon, num_layers=cfg.lstm_layers)
+
+
+def make_splits(cfg: ForecastConfig):
+    return simulate_splits(cfg.line_config(), cfg.n_steps, cfg.seed, cfg.past, cfg.horizon,
+                           eval_stride=cfg.eval_stride)
+
+
+def _tensors(splits: WindowSplits, part: str):
+    w = getattr(splits, part)
+    past = torch.tensor(splits.normalize(w.past), dtype=torch.float32)
+    fut = torch.tensor(splits.normalize(w.future), dtype=torch.float32)
+    return past, fut
+
+
+# ------------------------------------------------------------------------------------------- training
+def _train(model, loss_fn, val_fn, train_past, train_fut, steps, batch, lr, val_every, seed, workdir, desc):
+    """AdamW + cosine decay; keeps the best validation state; resumes from ``workdir/ckpt.pt``."""
+    torch.manual_seed(seed)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-6)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, steps) / steps)))
+    ck = Checkpointer(workdir, f"{desc}_ckpt.pt") if workdir is not None else None
+    start, hist = 0, {"step": [], "train": [], "val": []}
+    best, best_state = float("inf"), None
+    if ck is not None:
+        start, st = ck.load()
+        if st is not None:
+            model.load_state_dict(st["model"]), opt.load_state_dict(st["opt"]), sched.load_state_dict(st["sched"])
+            hist = {k: list(v) for k, v in st["hist"].items()}
+            best, best_state = float(st["best"]), st["best_state"]
+    gen = torch.Generator().manual_seed(seed + start)
+    n = len(train_past)
+    running = []
+    for step in progress(range(start, steps), desc=desc):
+        model.train()
+        idx = torch.randint(0, n, (batch,), generator=gen)
+        loss = loss_fn(model, train_past[idx], train_fut[idx], gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        running.append(float(loss))
+        if (step + 1) % val_every == 0 or step + 1 == steps:
+            model.eval()
+            v = float(val_fn(model))
+            hist["step"].append(step + 1), hist["train"].append(float(np.mean(running))), hist["val"].append(v)
+            running = []
+            if v < best:
+                best, best_state = v, copy.deepcopy(model.state_dict())
+            if ck is not None:
+                ck.save(step + 1, model=model, opt=opt, sched=sched, hist=hist, best=best, best_state=best_state)
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    return {"history": hist, "best_val": best}
+
+
+def diffusion_loss(model, past, fut, noise, schedule, gen, loss="cm"):
+    """One Monte Carlo estimate of the denoising loss: t ~ U{0..N-1}, eta ~ N(0, C), x_t = q_sample(x_0, t)."""
+    B = len(past)
+    t = torch.randint(0, schedule.num_train_timesteps, (B,), generator=gen)
+    x_t, eta = q_sample(fut, t, noise, schedule, generator=gen)
+    eta_hat = model(x_t, t, past.flatten(1))
+    return cameron_martin_loss(eta_hat, eta, noise) if loss == "cm" else mse_loss(eta_hat, eta)
+
+
+def train_infdiff(cfg: ForecastConfig, splits: WindowSplits, workdir=None):
+    """Train the InfDiff forecaster; returns (model, info) with the validation CM-loss history."""
+    torch.set_num_threads(1)
+    noise, schedule = forecast_noise(cfg), NoiseSchedule(cfg.diffusion_steps)
+    model = make_infdiff(cfg, splits.train.past.shape[-1])
+    tp, tf = _tensors(splits, "train")
+    vp, vf = _tensors(splits, "val")
+    g = torch.Generator().manual_seed(12345)  # a fixed validation draw of (window, t, eta)
+    vi = torch.randperm(len(vp), generator=g)[: cfg.n_val]
+    vp, vf = vp[vi], vf[vi]
+    vt = torch.randint(0, schedule.num_train_timesteps, (len(vp),), generator=g)
+    vx, veta = q_sample(vf, vt, noise, schedule, generator=g)
+
+    @torch.no_grad()
+    def val_fn(m):
+        return cameron_martin_loss(m(vx, vt, vp.flatten(1)), veta, noise)
+
+    info = _train(model, lambda m, p, f, gen: diffusion_loss(m, p, f, noise, schedule, gen), val_fn, tp, tf,
+                  cfg.train_steps, cfg.batch_size, cfg.lr, cfg.val_every, cfg.train_seed, workdir, "infdiff")
+    model.eval()
+    return model, info
+
+
+def train_lstm(cfg: ForecastConfig, splits: WindowSplits, workdir=None):
+    """Train the LSTM baseline with MSE on the same z-scored windows; returns (model, info)."""
+    torch.set_num_threads(1)
+    model = make_lstm(cfg, splits.train.past.shape[-1])
+    tp, tf = _tensors(splits, "train")
+    vp, vf = _tensors(splits, "val")
+
+    @torch.no_grad()
+    def val_fn(m):
+        return mse_loss(m(vp), vf)
+
+    info = _train(model, lambda m, p, f, gen: mse_loss(m(p), f), val_fn, tp, tf, cfg.lstm_steps, cfg.batch_size,
+                  cfg.lstm_lr, cfg.val_every, cfg.train_seed, workdir, "lstm")
+    model.eval()
+    return model, info
+
+
+# ------------------------------------------------------------------------------------------- forecasting
+@torch.no_grad()
+def sample_paths(model, past_z: torch.Tensor, cfg: ForecastConfig, n_samples: int, seed: int = 0,
+                 sampler: str = "ddim", batch: int = 4096) -> torch.Tensor:
+    """Sample paths (B, n_samples, H, d) in z-space; colored reverse noise (substitution III).
+
+    ``sampler='ddim'``: DDIM with eta = 1 (stochastic, the DDPM variance) on ``cfg.ddim_steps`` steps;
+    ``'ddpm'``: all ``cfg.diffusion_steps`` ancestral steps.
+    """
+    noise, schedule = forecast_noise(cfg), NoiseSchedule(cfg.diffusion_steps)
+    B, d = past_z.shape[0], past_z.shape[-1]
+    cond = past_z.flatten(1).repeat_interleave(n_samples, 0)
+    gen = torch.Generator().manual_seed(seed)
+    out = []
+    for i in range(0, len(cond), batch):
+        c = cond[i:i + batch]
+        shape = (len(c), cfg.horizon, d)
+        if sampler == "ddim":
+            x = ddim_sample(model, shape, noise, schedule, cond=c, num_inference_steps=cfg.ddim_steps, eta=1.0,
+                            generator=gen)
+        elif sampler == "ddpm":
+            x = ddpm_sample(model, shape, noise, schedule, cond=c, generator=gen)
+        else:
+            raise ValueError(f"sampler={sampler!r}; expected 'ddim' or 'ddpm'")
+        out.append(x)
+    return torch.cat(out).view(B, n_samples, cfg.horizon, d)
+
+
+def train_forecasters(cfg: ForecastConfig, refresh: bool = False) -> dict:
+    """Train both forecasters on the same windows (cached: weights in ``result['_dir']``, histories, timings)."""
+
+    def compute(work: Path) -> dict:
+        splits, _ = make_splits(cfg)
+        t0 = time.perf_counter()
+        lstm, lstm_info = train_lstm(cfg, splits, work)
+        lstm_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        diff, diff_info = train_infdiff(cfg, splits, work)
+        diff_s = time.perf_counter() - t0
+        save_state_dict(lstm, work / "lstm.pt"), save_state_dict(diff, work / "infdiff.pt")
+        return {"infdiff_info": diff_info, "lstm_info": lstm_info, "train_s": {"lstm": lstm_s, "infdiff": diff_s}}
+
+    return cached("conwip_forecasters", cfg, MODULES, compute, refresh=refresh)
+
+
+def load_forecasters(cfg: ForecastConfig, result: dict | None = None):
+    """The trained (InfDiff, LSTM) networks of `train_forecasters(cfg)` (training them if not cached)."""
+    result = train_forecasters(cfg) if result is None else result
+    d = Path(result["_dir"])
+    diff = load_state_dict(make_infdiff(cfg), d / "infdiff.pt").eval()
+    lstm = load_state_dict(make_lstm(cfg), d / "lstm.pt").eval()
+    return diff, lstm

@@ -1,0 +1,59 @@
+"""Figures of the CONWIP chapters (matplotlib only)."""
+from __future__ import annotations
+
+import numpy as np
+
+from .line import LineConfig
+
+
+def draw_line_diagram(ax, config: LineConfig | None = None) -> None:
+    """The six-station serial line under CONWIP (the paper's Figure "A Six-Serial Stochastic Manufacturing Line",
+    an empty placeholder there): arrivals, the outside queue, stations with their rates, the card loop."""
+    from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
+
+    cfg = LineConfig() if config is None else config
+    mu = cfg.service_rates()
+    n = cfg.n_stations
+    ax.set_xlim(-2.2, 2.0 * n + 0.8)
+    ax.set_ylim(-1.8, 1.9)
+    ax.axis("off")
+    arrow = dict(arrowstyle="-|>", mutation_scale=14, lw=1.4, color="0.2")
+    ax.text(-2.1, 0.0, f"arrivals\nPoisson\n$\\lambda$={cfg.arrival_rate:g}", ha="left", va="center", fontsize=8)
+    # outside queue: a stack of small boxes
+    for i in range(4):
+        ax.add_patch(FancyBboxPatch((-0.9 + 0.16 * i, -0.25), 0.12, 0.5, boxstyle="square,pad=0", fc="0.85",
+                                    ec="0.4"))
+    ax.text(-0.6, 0.45, "outside\n(waits for a card)", ha="center", va="bottom", fontsize=7)
+    ax.add_patch(FancyArrowPatch((-1.0, 0.0), (-0.9, 0.0), **arrow))
+    for k in range(n):
+        x = 2.0 * k + 0.5
+        bottleneck = k == cfg.bottleneck_index
+        ax.add_patch(FancyBboxPatch((x, -0.45), 1.2, 0.9, boxstyle="round,pad=0.05",
+                                    fc="#f4a582" if bottleneck else "#92c5de", ec="0.2"))
+        ax.text(x + 0.6, 0.08, f"S{k + 1}", ha="center", va="center", fontsize=11, weight="bold")
+        ax.text(x + 0.6, -0.25, f"$\\mu$={mu[k]:.3g}", ha="center", va="center", fontsize=8)
+        start = (-0.2, 0.0) if k == 0 else (x - 0.75, 0.0)
+        ax.add_patch(FancyArrowPatch(start, (x - 0.05, 0.0), **arrow))
+        if bottleneck:
+            ax.text(x + 0.6, 0.62, "bottleneck", ha="center", fontsize=8, color="#b2182b")
+    xe = 2.0 * (n - 1) + 1.75
+    ax.add_patch(FancyArrowPatch((xe, 0.0), (xe + 0.7, 0.0), **arrow))
+    ax.text(xe + 0.75, 0.0, "exit", va="center", fontsize=8)
+    # the CONWIP card loop: a card returns from the exit to the release point
+    loop = FancyArrowPatch((xe + 0.3, -0.1), (-0.35, -0.1), connectionstyle="arc3,rad=0.25",
+                           arrowstyle="-|>", mutation_scale=12, lw=1.2, color="#1b7837", ls="--")
+    ax.add_patch(loop)
+    ax.text(n - 0.2, -1.55, f"CONWIP cards: at most {cfg.wip_cap} jobs in the line; "
+            "a job leaving S%d frees a card for the next outside job" % n, ha="center", fontsize=8,
+            color="#1b7837")
+
+
+def fan_chart(ax, past_t, past, fut_t, samples, truth=None, color="C0", label=None):
+    """A forecast fan for one station: 10-90% and 25-75% bands of sample paths, their mean, and the truth."""
+    lo, q1, q3, hi = np.percentile(samples, [10, 25, 75, 90], axis=0)
+    ax.plot(past_t, past, color="k", lw=1.2)
+    ax.fill_between(fut_t, lo, hi, color=color, alpha=0.2, lw=0)
+    ax.fill_between(fut_t, q1, q3, color=color, alpha=0.35, lw=0)
+    ax.plot(fut_t, samples.mean(0), color=color, lw=1.5, label=label)
+    if truth is not None:
+        ax.plot(fut_t, truth, color="k", lw=1.2, ls="--")

@@ -1,0 +1,49 @@
+"""PushT commands: ``python -m bkediff_minimal pusht-dataset`` and ``python -m bkediff_minimal pusht-evaluate``."""
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def _dataset_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--episodes", type=int, default=200, help="successful expert episodes to keep (default 200)")
+    p.add_argument("--max-steps", type=int, default=300, help="step limit of an episode (default 300)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--out", default=None, help="output .npz (default: the shipped bkediff_minimal/pusht/data file)")
+
+
+def _dataset_run(args: argparse.Namespace) -> int:
+    from . import dataset
+
+    path = args.out or dataset.DEFAULT_PATH
+    data = dataset.generate(n_episodes=args.episodes, max_steps=args.max_steps, n_workers=args.workers, path=path)
+    s = dataset.summary(data)
+    print(f"wrote {path}: {s.n_episodes} episodes, {s.n_steps} steps, mean length {s.mean_length:.1f}; "
+          f"expert success on tried seeds {s.attempt_success_rate:.3f}; wall {data['meta']['wall_s']:.0f} s")
+    return 0
+
+
+def _eval_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", choices=("expert", "random"), default="expert")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--seed-start", type=int, default=None, help="first seed (default: the evaluation seeds 100000)")
+
+
+def _eval_run(args: argparse.Namespace) -> int:
+    from .evaluate import EVAL_SEED_START, PushTEvalConfig, RandomPolicy, evaluate, expert_factory
+
+    cfg = PushTEvalConfig(n_episodes=args.episodes, max_steps=args.max_steps, n_workers=args.workers,
+                          seed_start=EVAL_SEED_START if args.seed_start is None else args.seed_start)
+    factory = expert_factory if args.policy == "expert" else RandomPolicy
+    res = evaluate(factory, cfg)
+    print(json.dumps({k: res[k] for k in ("mean_score", "success_rate", "n_episodes", "wall_s",
+                                          "episodes_per_minute")}, indent=1))
+    return 0
+
+
+COMMANDS = {
+    "pusht-dataset": ("generate the PushT expert demonstrations (parallel)", _dataset_args, _dataset_run),
+    "pusht-evaluate": ("score the PushT expert or a random policy on the evaluation seeds", _eval_args, _eval_run),
+}

@@ -1,0 +1,160 @@
+"""The PushT demonstration dataset: successful episodes of the scripted expert, stored like Diffusion Policy's.
+
+Diffusion Policy keeps its demonstrations in a zarr replay buffer: all steps of all episodes concatenated, with
+``episode_ends`` the cumulative episode lengths. The same layout is stored here as one compressed ``.npz``:
+
+* ``states`` (N, 5): the state observation from which each action was taken, [ax, ay, bx, by, angle mod 2 pi];
+* ``actions`` (N, 2): the commanded agent target;
+* ``coverage`` (N,): the coverage reached after the action;
+* ``episode_ends`` (E,): cumulative lengths (episode e is rows ``episode_ends[e-1]:episode_ends[e]``);
+* ``seeds`` (E,): the start-state seed of each episode (Diffusion Policy's legacy sampler);
+* ``attempt_*``: every episode tried (successes and failures), so the expert's success rate is in the file;
+* ``meta``: JSON with the generator version, the source hash of the expert and the environment, and the expert's
+  parameters.
+
+Only successful episodes (coverage > 0.95 within 300 steps) are kept. Demonstration seeds start at
+``DEMO_SEED_START = 0`` and are tried in order until enough episodes succeeded; they are disjoint from the
+evaluation seeds (``evaluate.EVAL_SEED_START = 100000``, Diffusion Policy's test seeds).
+
+Regenerate the shipped file with ``python -m bkediff_minimal pusht-dataset`` (parallel on 2 cores).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..experiments.artifacts import source_hash
+from ..experiments.progress import progress
+
+GENERATOR_VERSION = "pusht-expert-1"
+DEMO_SEED_START = 0
+DATA_DIR = Path(__file__).resolve().parent / "data"
+DEFAULT_PATH = DATA_DIR / "pusht_expert_demos.npz"
+SOURCE_MODULES = ("bkediff_minimal.pusht.env", "bkediff_minimal.pusht.geometry", "bkediff_minimal.pusht.expert")
+
+
+def generator_source_hash() -> str:
+    """Hash of the source that determines the demonstrations (environment, geometry, expert)."""
+    return source_hash(SOURCE_MODULES)
+
+
+def expert_episode(seed: int, max_steps: int = 300) -> dict:
+    """One expert episode from Diffusion Policy's start state of `seed` (the unit of the dataset)."""
+    from .expert import run_expert_episode
+
+    r = run_expert_episode(seed=seed, max_steps=max_steps)
+    return dict(seed=int(seed), states=r["states"][:-1], actions=r["actions"], coverage=r["coverage"],
+                success=bool(r["success"]), max_reward=r["max_reward"], length=r["length"])
+
+
+def _episode_job(args):
+    seed, max_steps = args
+    return expert_episode(seed, max_steps)
+
+
+def generate(n_episodes: int = 200, max_steps: int = 300, seed_start: int = DEMO_SEED_START, n_workers: int = 2,
+             path: str | Path | None = DEFAULT_PATH, desc: str = "pusht-dataset") -> dict:
+    """Run the expert on seeds ``seed_start, seed_start + 1, ...`` until `n_episodes` succeeded; save to `path`.
+
+    Returns the dataset dict (what `load` returns). Deterministic: the kept episodes are the first `n_episodes`
+    successes in seed order, whatever the number of workers.
+    """
+    if not (1 <= n_episodes <= 100_000):
+        raise ValueError(f"n_episodes={n_episodes} must be in [1, 100000]")
+    if not (1 <= n_workers <= 64):
+        raise ValueError(f"n_workers={n_workers} must be in [1, 64]")
+    from .expert import ExpertParams
+
+    t0 = time.perf_counter()
+    results: list[dict] = []
+    next_seed = seed_start
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    bar = progress(total=n_episodes, desc=desc)
+    pool = ctx.Pool(n_workers) if n_workers > 1 else None
+    try:
+        while sum(r["success"] for r in results) < n_episodes:
+            need = n_episodes - sum(r["success"] for r in results)
+            batch = [(s, max_steps) for s in range(next_seed, next_seed + need + (2 if need > 4 else 0))]
+            next_seed += len(batch)
+            it = pool.imap(_episode_job, batch) if pool else map(_episode_job, batch)
+            for r in it:
+                results.append(r)
+                bar.set_postfix(tried=len(results), failed=sum(not q["success"] for q in results), refresh=False)
+                bar.update(int(r["success"]))
+    finally:
+        if pool:
+            pool.close()
+            pool.join()
+        bar.close()
+    results.sort(key=lambda r: r["seed"])
+    kept = [r for r in results if r["success"]][:n_episodes]
+    wall = time.perf_counter() - t0
+    meta = dict(generator_version=GENERATOR_VERSION, source_hash=generator_source_hash(),
+                expert_params=dataclasses.asdict(ExpertParams()), max_steps=max_steps, seed_start=seed_start,
+                n_workers=n_workers, wall_s=wall, convention="Diffusion Policy legacy reset (RandomState(seed))")
+    data = dict(
+        states=np.concatenate([r["states"] for r in kept]),
+        actions=np.concatenate([r["actions"] for r in kept]),
+        coverage=np.concatenate([r["coverage"] for r in kept]),
+        episode_ends=np.cumsum([r["length"] for r in kept]).astype(np.int64),
+        seeds=np.array([r["seed"] for r in kept], dtype=np.int64),
+        attempt_seeds=np.array([r["seed"] for r in results], dtype=np.int64),
+        attempt_success=np.array([r["success"] for r in results]),
+        attempt_max_reward=np.array([r["max_reward"] for r in results]),
+        attempt_length=np.array([r["length"] for r in results], dtype=np.int64),
+        meta=np.array(json.dumps(meta)),
+    )
+    if path is not None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez_compressed(tmp, **data)
+        tmp.replace(path)
+    out = {k: v for k, v in data.items() if k != "meta"}
+    out["meta"] = meta
+    return out
+
+
+def load(path: str | Path | None = None) -> dict:
+    """Load a dataset written by `generate` (default: the shipped one). ``meta`` comes back as a dict."""
+    path = Path(path) if path is not None else DEFAULT_PATH
+    if not path.exists():
+        raise FileNotFoundError(f"path={str(path)!r} does not exist; generate it with "
+                                "`python -m bkediff_minimal pusht-dataset`")
+    with np.load(path, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    data["meta"] = json.loads(str(data["meta"]))
+    return data
+
+
+def episodes(data: dict) -> list[dict]:
+    """Split a dataset into per-episode dicts of states, actions, coverage (and the seed)."""
+    ends = data["episode_ends"]
+    starts = np.r_[0, ends[:-1]]
+    return [dict(seed=int(data["seeds"][e]), states=data["states"][s:t], actions=data["actions"][s:t],
+                 coverage=data["coverage"][s:t]) for e, (s, t) in enumerate(zip(starts, ends))]
+
+
+def is_current(data: dict) -> bool:
+    """Was `data` produced by the current source of the environment and the expert?"""
+    return data["meta"].get("source_hash") == generator_source_hash()
+
+
+@dataclass(frozen=True)
+class _Stats:
+    n_episodes: int
+    n_steps: int
+    mean_length: float
+    attempt_success_rate: float
+
+
+def summary(data: dict) -> _Stats:
+    lengths = np.diff(np.r_[0, data["episode_ends"]])
+    return _Stats(len(lengths), int(data["episode_ends"][-1]), float(lengths.mean()),
+                  float(np.mean(data["attempt_success"])))

@@ -1,0 +1,238 @@
+"""The PushT evaluator: score any policy over seeded episodes, in parallel, with Diffusion Policy's convention.
+
+A *policy* is a callable from the observation history (obs_horizon, obs_dim) to an action chunk (k, 2) (target
+positions of the agent), or to ``(actions, info)`` where `info` is a dict of per-call diagnostics (numbers or
+arrays) that the evaluator keeps. If it has a ``reset`` method it is called at the start of every episode, with
+``seed=`` when its signature accepts one (so a stochastic policy is reproducible whichever worker runs it).
+
+Convention (Diffusion Policy, Chi et al. 2023): the history is padded at the start by repeating the first
+observation; the first `action_horizon` actions of each chunk are executed; an episode ends at success
+(coverage > 0.95) or after `max_steps` environment steps. Reported:
+
+* the **score**: mean over episodes of the episode's maximum reward (reward = clip(coverage / 0.95, 0, 1));
+* the **success rate**: fraction of episodes reaching coverage > 0.95 (always at most the score);
+* the **per-step success curve**: the fraction of episodes that have succeeded by step t, t = 1..max_steps;
+* episode lengths, per-step rewards and, optionally, states.
+
+Evaluation seeds are Diffusion Policy's test seeds, ``100000 + i`` (``EVAL_SEED_START``), drawn with its legacy
+``np.random.RandomState`` start-state sampler (`env.sample_initial_state`). Demonstrations use other seeds
+(`dataset.DEMO_SEED_START`).
+"""
+from __future__ import annotations
+
+import inspect
+import multiprocessing as mp
+import os
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar, Sequence
+
+import numpy as np
+
+from ..experiments.config import ExperimentConfig
+from ..experiments.progress import progress
+from .env import PushTEnv
+
+EVAL_SEED_START = 100_000
+
+
+@dataclass(frozen=True)
+class PushTEvalConfig(ExperimentConfig):
+    """Evaluation protocol (Diffusion Policy's by default: 50 episodes, 300 steps, n_obs 2, n_action 8)."""
+
+    n_episodes: int = 50
+    max_steps: int = 300
+    obs_horizon: int = 2
+    action_horizon: int = 8
+    seed_start: int = EVAL_SEED_START
+    n_workers: int = 2
+    SIZES: ClassVar[dict] = {
+        "ci": dict(n_episodes=2, max_steps=40),
+        "book": {},
+        "paper": {},
+    }
+
+    def seeds(self) -> list[int]:
+        return [self.seed_start + i for i in range(self.n_episodes)]
+
+
+def _validate(cfg: PushTEvalConfig) -> None:
+    checks = [("n_episodes", cfg.n_episodes, 1, 100_000), ("max_steps", cfg.max_steps, 1, 100_000),
+              ("obs_horizon", cfg.obs_horizon, 1, 1000), ("action_horizon", cfg.action_horizon, 1, 1000),
+              ("n_workers", cfg.n_workers, 1, 64)]
+    for name, v, lo, hi in checks:
+        if not (lo <= int(v) <= hi):
+            raise ValueError(f"{name}={v} must be in [{lo}, {hi}]")
+
+
+def _reset_policy(policy, seed: int) -> None:
+    reset = getattr(policy, "reset", None)
+    if reset is None:
+        return
+    try:
+        params = inspect.signature(reset).parameters
+    except (TypeError, ValueError):
+        params = {}
+    if "seed" in params:
+        reset(seed=seed)
+    else:
+        reset()
+
+
+def run_episode(policy, seed: int | None = None, state=None, max_steps: int = 300, obs_horizon: int = 2,
+                action_horizon: int = 8, record_states: bool = False) -> dict[str, Any]:
+    """One episode of `policy` from Diffusion Policy's start state of `seed` (or from `state`, exact pose)."""
+    env = PushTEnv()
+    if state is not None:
+        obs, _ = env.reset(options={"reset_to_state": state, "exact": True})
+    else:
+        obs, _ = env.reset(seed=seed)
+    _reset_policy(policy, -1 if seed is None else int(seed))
+    history = [obs] * obs_horizon
+    rewards, coverage, states, actions, diags = [], [], [obs], [], []
+    success_step = -1
+    t = 0
+    while t < max_steps and success_step < 0:
+        out = policy(np.stack(history[-obs_horizon:]))
+        if isinstance(out, tuple):
+            chunk, info = out
+            diags.append({k: np.asarray(v).tolist() for k, v in (info or {}).items()})
+        else:
+            chunk = out
+        chunk = np.asarray(chunk, dtype=float).reshape(-1, 2)
+        if len(chunk) == 0:
+            raise ValueError("policy returned an empty action chunk; expected shape (k, 2) with k >= 1")
+        for a in chunk[:action_horizon]:
+            obs, r, term, _, info = env.step(a)
+            t += 1
+            history.append(obs)
+            rewards.append(r)
+            coverage.append(info["coverage"])
+            actions.append(a)
+            if record_states:
+                states.append(obs)
+            if term:
+                success_step = t
+                break
+            if t >= max_steps:
+                break
+        history = history[-obs_horizon:]
+    res = dict(seed=-1 if seed is None else int(seed), rewards=np.array(rewards), coverage=np.array(coverage),
+               max_reward=float(np.max(rewards)), success=success_step > 0, success_step=success_step,
+               length=t, diagnostics=diags)
+    if record_states:
+        res["states"] = np.array(states)
+        res["actions"] = np.array(actions)
+    return res
+
+
+# ------------------------------------------------------------------------------------------ parallel
+_WORKER_POLICY = None
+
+
+def _worker_init(factory) -> None:
+    global _WORKER_POLICY
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _one_torch_thread()
+    _WORKER_POLICY = factory()
+    _one_torch_thread()  # the factory may have imported torch itself
+
+
+def _one_torch_thread() -> None:
+    """Torch policies: one thread per worker, or the workers fight over the cores (torch is not imported here)."""
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
+def _worker_episode(args):
+    seed, kwargs = args
+    return run_episode(_WORKER_POLICY, seed=seed, **kwargs)
+
+
+def evaluate(policy_factory: Callable[[], Any], cfg: PushTEvalConfig | None = None, seeds: Sequence[int] | None = None,
+             record_states: bool = False, desc: str = "evaluate") -> dict[str, Any]:
+    """Score the policy built by `policy_factory()` (picklable, zero arguments) over `cfg`'s seeded episodes.
+
+    Episodes run on `cfg.n_workers` processes (each builds its own policy once). Returns a dict of plain data and
+    arrays (fit for `experiments.cached`): ``mean_score``, ``success_rate``, ``max_reward`` (N,), ``success`` (N,),
+    ``success_step`` (N,; -1 if never), ``length`` (N,), ``success_curve`` (max_steps,), ``rewards`` (N, max_steps;
+    NaN after the episode ended), ``seeds``, ``wall_s``, ``episodes_per_minute``, ``diagnostics`` (per episode, per
+    policy call) and, with `record_states`, ``states``/``actions`` lists.
+    """
+    cfg = cfg or PushTEvalConfig.for_profile()
+    _validate(cfg)
+    if not callable(policy_factory):
+        raise TypeError("policy_factory must be a zero-argument callable returning a policy")
+    seeds = list(cfg.seeds() if seeds is None else seeds)
+    kwargs = dict(max_steps=cfg.max_steps, obs_horizon=cfg.obs_horizon, action_horizon=cfg.action_horizon,
+                  record_states=record_states)
+    t0 = time.perf_counter()
+    jobs = [(s, kwargs) for s in seeds]
+    n_workers = min(cfg.n_workers, len(seeds))
+    if n_workers <= 1:
+        policy = policy_factory()
+        results = [run_episode(policy, seed=s, **kwargs) for s in progress(seeds, desc=desc)]
+    else:
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        with ctx.Pool(n_workers, initializer=_worker_init, initargs=(policy_factory,)) as pool:
+            results = list(progress(pool.imap(_worker_episode, jobs), total=len(jobs), desc=desc))
+    wall = time.perf_counter() - t0
+    return summarize(results, cfg.max_steps, wall_s=wall, n_workers=n_workers, record_states=record_states)
+
+
+def summarize(results: list[dict], max_steps: int, wall_s: float = float("nan"), n_workers: int = 1,
+              record_states: bool = False) -> dict[str, Any]:
+    """Aggregate per-episode results of `run_episode` (see `evaluate`)."""
+    n = len(results)
+    rewards = np.full((n, max_steps), np.nan)
+    for i, r in enumerate(results):
+        rewards[i, : len(r["rewards"])] = r["rewards"]
+    success_step = np.array([r["success_step"] for r in results])
+    steps = np.arange(1, max_steps + 1)
+    curve = np.array([(success_step > 0) & (success_step <= t) for t in steps]).mean(axis=1) if n else np.zeros(0)
+    out = dict(
+        seeds=np.array([r["seed"] for r in results]),
+        max_reward=np.array([r["max_reward"] for r in results]),
+        success=np.array([r["success"] for r in results]),
+        success_step=success_step,
+        length=np.array([r["length"] for r in results]),
+        rewards=rewards,
+        success_curve=curve,
+        mean_score=float(np.mean([r["max_reward"] for r in results])),
+        success_rate=float(np.mean([r["success"] for r in results])),
+        n_episodes=n,
+        max_steps=max_steps,
+        wall_s=wall_s,
+        n_workers=n_workers,
+        episodes_per_minute=float(60.0 * n / wall_s) if wall_s and wall_s > 0 else float("nan"),
+        diagnostics=[r["diagnostics"] for r in results],
+    )
+    if record_states:
+        out["states"] = [r["states"] for r in results]
+        out["actions"] = [r["actions"] for r in results]
+    return out
+
+
+class RandomPolicy:
+    """Baseline: a chunk of `k` target positions drawn uniformly in the workspace, seeded per episode."""
+
+    def __init__(self, k: int = 8, low: float = 0.0, high: float = 512.0):
+        if k < 1:
+            raise ValueError(f"k={k} must be >= 1")
+        self.k, self.low, self.high = int(k), float(low), float(high)
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, seed: int | None = None) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, obs_history):
+        return self.rng.uniform(self.low, self.high, size=(self.k, 2))
+
+
+def expert_factory():
+    """Picklable factory of the scripted expert (for `evaluate`)."""
+    from .expert import PushTExpert
+
+    return PushTExpert()

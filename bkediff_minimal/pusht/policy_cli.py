@@ -1,0 +1,101 @@
+"""Policy commands: ``python -m bkediff_minimal pusht-train`` and ``pusht-policy-eval``.
+
+    python -m bkediff_minimal pusht-train --arm colored-cm --profile book --out policy.pt
+    python -m bkediff_minimal pusht-policy-eval --policy policy.pt --episodes 10 --sampler ddim --inference-steps 10
+
+`pusht-train` prints its config, shows a progress bar, checkpoints into ``<out>.work/`` and, run again with the same
+arguments after an interruption, resumes from the checkpoint; at the end it writes the EMA policy to `--out` and
+the per-epoch history to ``<out>.history.json``. Load the policy with
+``bkediff_minimal.pusht.policy.DiffusionPolicy.load(path)``. (`COMMANDS` is merged into ``pusht/cli.py``.)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+
+def _train_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--arm", default="white-mse",
+                   help="<noise>-<loss>: white-mse, colored-mse, colored-cm, colored-mixed0.25, ... (default white-mse)")
+    p.add_argument("--profile", default=None, choices=("ci", "book", "full", "paper"),
+                   help="size of the run (default: BKEDIFF_PROFILE, else book)")
+    p.add_argument("--out", default="policy.pt", help="where to write the trained policy (default policy.pt)")
+    p.add_argument("--workdir", default=None, help="checkpoint folder (default <out>.work)")
+    p.add_argument("--seed", type=int, default=None, help="training seed (default 0)")
+    p.add_argument("--steps", type=int, default=None, help="optimizer steps (default: the profile's)")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--alpha", type=float, default=None, help="alpha of a 'mixed' arm without a suffix")
+    p.add_argument("--n-demos", type=int, default=None, help="training episodes (0 = all not held out)")
+    p.add_argument("--dataset", default=None, help="demonstration .npz (default: the shipped one)")
+    p.add_argument("--stop-after", type=int, default=None,
+                   help="stop after this many steps in this sitting (checkpointed; rerun to continue)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _train_run(args: argparse.Namespace) -> int:
+    import torch
+
+    from .train import PolicyTrainConfig, train_policy
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise SystemExit(f"--threads must be >= 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    overrides = {k: v for k, v in dict(arm=args.arm, seed=args.seed, steps=args.steps, batch_size=args.batch_size,
+                                       alpha=args.alpha, n_demos=args.n_demos, dataset=args.dataset).items()
+                 if v is not None}
+    cfg = PolicyTrainConfig.for_profile(args.profile, **overrides)
+    out = Path(args.out)
+    work = Path(args.workdir) if args.workdir else out.with_name(out.name + ".work")
+    print(cfg.describe(args.profile))
+    print(f"workdir: {work} (rerun the same command to resume)", flush=True)
+    r = train_policy(cfg, work, show_progress=not args.no_progress, log=lambda s: print(s, flush=True),
+                     max_steps_this_call=args.stop_after)
+    h = r.history
+    if h["step"] and h["step"][-1] < cfg.steps:
+        print(f"stopped at step {h['step'][-1]} of {cfg.steps}; rerun to continue")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(r.policy_path, out)
+    hist = out.with_name(out.name + ".history.json")
+    hist.write_text(json.dumps(dict(config=json.loads(cfg.to_json()), history=h, wall_s=r.wall_s,
+                                    samples_per_s=r.samples_per_s), indent=1))
+    last = {k: (round(v[-1], 5) if v else None) for k, v in h.items()}
+    print(f"wrote {out} and {hist}; last epoch: {last}")
+    return 0
+
+
+def _eval_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", required=True, help="a policy file written by pusht-train")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--seed-start", type=int, default=None, help="first seed (default: the evaluation seeds 100000)")
+    p.add_argument("--sampler", choices=("ddpm", "ddim"), default=None, help="default: the policy's (ddpm)")
+    p.add_argument("--inference-steps", type=int, default=None, help="reverse steps (DDIM; default the policy's)")
+    p.add_argument("--out", default=None, help="write the summary JSON here")
+
+
+def _eval_run(args: argparse.Namespace) -> int:
+    from .evaluate import EVAL_SEED_START, PushTEvalConfig, evaluate
+    from .policy import policy_factory
+
+    factory = policy_factory(args.policy, sampler=args.sampler, num_inference_steps=args.inference_steps)
+    cfg = PushTEvalConfig(n_episodes=args.episodes, max_steps=args.max_steps, n_workers=args.workers,
+                          seed_start=EVAL_SEED_START if args.seed_start is None else args.seed_start)
+    res = evaluate(factory, cfg, desc="pusht-policy-eval")
+    keys = ("mean_score", "success_rate", "n_episodes", "wall_s", "episodes_per_minute")
+    summary = {k: res[k] for k in keys}
+    summary["max_reward"] = [round(float(x), 4) for x in res["max_reward"]]
+    print(json.dumps(summary, indent=1))
+    if args.out:
+        Path(args.out).write_text(json.dumps(summary, indent=1))
+    return 0
+
+
+COMMANDS = {
+    "pusht-train": ("train a PushT diffusion policy arm (resumable)", _train_args, _train_run),
+    "pusht-policy-eval": ("score a trained PushT diffusion policy on the evaluation seeds", _eval_args, _eval_run),
+}

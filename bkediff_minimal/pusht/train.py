@@ -1,0 +1,371 @@
+"""Training the state-based PushT diffusion policy, one arm of the paper at a time.
+
+An *arm* names the forward noise and the loss, ``<noise>-<loss>``: noise in {white, colored} (colored: Matérn-3/2,
+l = 0.3, sigma^2 = 1 over the 16-step chunk, substitution I), loss in {mse, cm, mixed} (substitution II; ``mixed``
+uses the config's `alpha`, or ``mixed0.25`` names it), e.g. ``white-mse`` (standard DDPM, the baseline),
+``colored-cm`` (the paper's method), ``colored-mse``, ``colored-mixed0.5``. The reverse sampler always draws the
+arm's forward noise (substitution III). With white noise the CM loss equals the MSE.
+
+Recipe (Diffusion Policy's state notebook / low-dim workspace, Chi et al. 2023): epsilon prediction, uniform step
+t in [0, 100), AdamW (betas 0.95, 0.999, weight decay 1e-6, lr 1e-4), cosine learning-rate schedule with linear
+warm-up (diffusers' ``get_scheduler('cosine')``), and an EMA of the weights with DP's power-law decay
+``decay_k = min(1 - (1 + k)^-ema_power, ema_max)`` (k = number of previous EMA updates; ema_power 0.75,
+ema_max 0.9999), which is what is saved and evaluated.
+
+Bookkeeping: the run's folder holds a checkpoint (`experiments.Checkpointer`: weights, EMA, optimizer, schedule,
+random-generator state, history) written every `checkpoint_every` steps, so an interrupted run resumes exactly
+(the batch order of epoch e is a fixed permutation seeded by (seed, e)); a checkpoint of another config raises.
+History, per epoch: the mean training loss (the arm's loss), and on held-out demonstration episodes with fixed
+steps and a fixed noise draw xi (eta = L xi): the arm's loss and the plain MSE of the predicted noise, for the
+raw and the EMA weights. The MSE on the same draw is the cross-arm comparison (claims P8, P9): the arms' own
+losses are on different scales.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import math
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, ClassVar
+
+import numpy as np
+import torch
+
+from ..diffusion import q_sample
+from ..experiments.artifacts import Checkpointer, cached
+from ..experiments.config import ExperimentConfig
+from ..experiments.progress import progress
+from ..losses import loss_by_name, mse_loss
+from .policy import DiffusionPolicy, PolicySpec, PushTWindowDataset
+
+ARM_RE = re.compile(r"^(white|colored)-(mse|cm|mixed)([0-9]*\.?[0-9]+)?$")
+STANDARD_ARMS = ("white-mse", "colored-mse", "colored-cm", "colored-mixed0.25", "colored-mixed0.5",
+                 "colored-mixed0.75")
+
+
+def parse_arm(arm: str, alpha: float = 0.5) -> dict:
+    """``'colored-mixed0.25'`` -> ``{'noise': 'colored', 'loss': 'mixed', 'alpha': 0.25}`` (see module docstring)."""
+    m = ARM_RE.match(str(arm).strip())
+    if not m:
+        raise ValueError(f"arm={arm!r} is not '<noise>-<loss>' with noise in {{white, colored}} and loss in "
+                         "{mse, cm, mixed, mixed<alpha>}, e.g. 'white-mse', 'colored-cm', 'colored-mixed0.25'")
+    noise, loss, a = m.groups()
+    if a is not None and loss != "mixed":
+        raise ValueError(f"arm={arm!r}: only the mixed loss takes an alpha suffix")
+    alpha = float(a) if a is not None else float(alpha)
+    if loss == "mixed" and not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"arm={arm!r}: alpha must lie in [0, 1], got {alpha}")
+    return dict(noise=noise, loss=loss, alpha=alpha if loss == "mixed" else {"mse": 0.0, "cm": 1.0}[loss])
+
+
+@dataclass(frozen=True)
+class PolicyTrainConfig(ExperimentConfig):
+    """One training run of a PushT diffusion policy (fields side by side per profile: `PolicyTrainConfig.table()`).
+
+    Sizes: ``ci`` a 70k-parameter net for a few steps on 4 demonstrations (code paths only); ``book`` the
+    1.0M-parameter net (down_dims 32-64-128, the size that trains at ~1k samples/s on 2 cores) for a few minutes;
+    ``full`` the same net for ~2.4M samples (Diffusion Policy's state recipe, ~100 epochs of 200 demonstrations),
+    recorded once (DESIGN.md "Recorded runs"); ``paper`` an ~8M-parameter net (P15) with batch 256 for 50k
+    steps (the paper gives no step count; Diffusion Policy trains its low-dim PushT far longer).
+    """
+
+    arm: str = "white-mse"
+    alpha: float = 0.5  # mixed arms without an alpha suffix
+    seed: int = 0
+    dataset: str = ""  # path of a demonstration .npz; '' = the shipped one (pusht.dataset.DEFAULT_PATH)
+    n_demos: int = 0  # training episodes (0 = all not held out)
+    n_val_episodes: int = 10  # held-out episodes for the validation loss (fixed split, independent of seed)
+    n_val_windows: int = 1024  # validation pairs (a fixed subsample of the held-out windows)
+    split_seed: int = 0
+    obs_horizon: int = 2
+    pred_horizon: int = 16
+    action_horizon: int = 8
+    length_scale: float = 0.3
+    variance: float = 1.0
+    down_dims: tuple = (32, 64, 128)
+    diffusion_step_embed_dim: int = 32
+    kernel_size: int = 5
+    num_train_timesteps: int = 100
+    batch_size: int = 256
+    steps: int = 600
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    warmup_steps: int = 100
+    ema_power: float = 0.75
+    ema_max: float = 0.9999
+    checkpoint_every: int = 200
+    sampler: str = "ddpm"
+    num_inference_steps: int = 100
+    SIZES: ClassVar[dict] = {
+        "ci": dict(down_dims=(16, 32), diffusion_step_embed_dim=16, batch_size=32, steps=6, warmup_steps=2,
+                   n_demos=4, n_val_episodes=2, n_val_windows=64, checkpoint_every=3, sampler="ddim",
+                   num_inference_steps=5),
+        "book": {},
+        "full": dict(steps=9400, warmup_steps=500),
+        "paper": dict(down_dims=(88, 176, 352), diffusion_step_embed_dim=128, steps=50_000, warmup_steps=500),
+    }
+
+    def __post_init__(self):
+        object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
+        parse_arm(self.arm, self.alpha)  # validates
+        checks = [("batch_size", self.batch_size, 1), ("steps", self.steps, 1), ("warmup_steps", self.warmup_steps, 0),
+                  ("checkpoint_every", self.checkpoint_every, 1), ("n_val_episodes", self.n_val_episodes, 1),
+                  ("n_val_windows", self.n_val_windows, 1), ("n_demos", self.n_demos, 0)]
+        for name, v, lo in checks:
+            if int(v) != v or v < lo:
+                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr!r}")
+        if not (self.ema_power > 0 and 0 <= self.ema_max < 1):
+            raise ValueError(f"need ema_power > 0 and ema_max in [0, 1), got {self.ema_power}, {self.ema_max}")
+
+    @property
+    def arm_spec(self) -> dict:
+        return parse_arm(self.arm, self.alpha)
+
+    def policy_spec(self) -> PolicySpec:
+        return PolicySpec(obs_horizon=self.obs_horizon, pred_horizon=self.pred_horizon,
+                          action_horizon=self.action_horizon, noise=self.arm_spec["noise"],
+                          length_scale=self.length_scale, variance=self.variance, down_dims=self.down_dims,
+                          diffusion_step_embed_dim=self.diffusion_step_embed_dim, kernel_size=self.kernel_size,
+                          num_train_timesteps=self.num_train_timesteps, sampler=self.sampler,
+                          num_inference_steps=self.num_inference_steps,
+                          meta={"train_config": json.loads(self.to_json())})
+
+
+# ---------------------------------------------------------------------------------------------- pieces
+def cosine_with_warmup(warmup_steps: int, total_steps: int) -> Callable[[int], float]:
+    """diffusers' ``get_cosine_schedule_with_warmup`` (half a cosine): the lr multiplier at optimizer step k."""
+    def f(k: int) -> float:
+        if k < warmup_steps:
+            return k / max(1, warmup_steps)
+        progress_ = (k - warmup_steps) / max(1, total_steps - warmup_steps)
+        return max(0.0, 0.5 * (1.0 + math.cos(math.pi * progress_)))
+    return f
+
+
+def ema_decay(k: int, power: float = 0.75, max_value: float = 0.9999) -> float:
+    """Diffusion Policy's EMAModel decay for the k-th update (k = 0, 1, ...): 0 at k = 0 (a copy), then
+    1 - (1 + k)^-power, capped at max_value."""
+    if k <= 0:
+        return 0.0
+    return min(1.0 - (1.0 + k) ** -power, max_value)
+
+
+@torch.no_grad()
+def ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    for pe, pm in zip(ema.parameters(), model.parameters()):
+        pe.mul_(decay).add_(pm.detach(), alpha=1.0 - decay)
+    for be, bm in zip(ema.buffers(), model.buffers()):
+        be.copy_(bm)
+
+
+def split_episodes(n_episodes: int, n_val: int, n_train: int = 0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A fixed random split of episode indices: (train, val); n_train = 0 takes all the rest."""
+    if not 1 <= n_val < n_episodes:
+        raise ValueError(f"n_val_episodes must lie in [1, {n_episodes - 1}] for {n_episodes} episodes, got {n_val}")
+    perm = np.random.default_rng(seed).permutation(n_episodes)
+    val, rest = np.sort(perm[:n_val]), perm[n_val:]
+    if n_train:
+        if n_train > len(rest):
+            raise ValueError(f"n_demos={n_train} exceeds the {len(rest)} episodes left after holding out {n_val}")
+        rest = rest[:n_train]
+    return np.sort(rest), val
+
+
+def load_demonstrations(path: str | Path | None = None) -> dict:
+    """The demonstration buffer (states, actions, episode_ends, ...) via `pusht.dataset.load` ('' = shipped)."""
+    from .dataset import load
+
+    return load(Path(path) if path else None)
+
+
+def dataset_fingerprint(data: dict) -> str:
+    """SHA-256 (16 hex) of the arrays a policy trains on (part of the artifact key)."""
+    h = hashlib.sha256()
+    for k in ("states", "actions", "episode_ends"):
+        h.update(np.ascontiguousarray(data[k]).tobytes())
+    return h.hexdigest()[:16]
+
+
+@dataclass
+class TrainResult:
+    policy: DiffusionPolicy  # with the EMA weights
+    history: dict  # lists per epoch (see `train_policy`)
+    policy_path: Path
+    wall_s: float
+    samples_per_s: float
+
+
+def _epoch_perm(seed: int, epoch: int, n: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(epoch))
+    return torch.randperm(n, generator=g)
+
+
+@torch.no_grad()
+def _validate(model, policy, val, loss_fn) -> tuple[float, float]:
+    obs, x0, t, eta = val
+    out_loss, out_mse, n = 0.0, 0.0, 0
+    for i in range(0, len(x0), 512):
+        sl = slice(i, i + 512)
+        xt, _ = q_sample(x0[sl], t[sl], policy.noise, policy.schedule, eta=eta[sl])
+        eh = model(xt, t[sl], policy.condition(obs[sl]))
+        out_loss += float(loss_fn(eh, eta[sl])) * len(eh)
+        out_mse += float(mse_loss(eh, eta[sl])) * len(eh)
+        n += len(eh)
+    return out_loss / n, out_mse / n
+
+
+HISTORY_KEYS = ("epoch", "step", "train_loss", "val_loss", "val_mse", "ema_val_loss", "ema_val_mse", "lr", "wall_s")
+
+
+def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None = None, show_progress: bool = True,
+                 log: Callable[[str], None] | None = None, max_steps_this_call: int | None = None) -> TrainResult:
+    """Train (or resume) one arm in `workdir`; returns the EMA policy, saved as ``workdir/policy.pt``.
+
+    `data` is a demonstration dict (states, actions, episode_ends); default `load_demonstrations(cfg.dataset)`.
+    `max_steps_this_call` stops early after that many steps (leaving a checkpoint; for tests and sittings).
+    History (one entry per epoch and one at the end): epoch, step, train_loss (mean of the arm's loss over the
+    epoch's batches), val_loss / val_mse (raw weights) and ema_val_loss / ema_val_mse (EMA weights) on the fixed
+    held-out draw, lr, wall_s (training time so far).
+    """
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    data = load_demonstrations(cfg.dataset) if data is None else data
+    arm = cfg.arm_spec
+    ends = np.asarray(data["episode_ends"])
+    train_eps, val_eps = split_episodes(len(ends), cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
+    kw = dict(obs_horizon=cfg.obs_horizon, pred_horizon=cfg.pred_horizon, action_horizon=cfg.action_horizon)
+    train_ds = PushTWindowDataset(data["states"], data["actions"], ends, train_eps, **kw)
+    val_ds = PushTWindowDataset(data["states"], data["actions"], ends, val_eps, **kw)
+
+    torch.manual_seed(cfg.seed)  # network initialization
+    policy = DiffusionPolicy(cfg.policy_spec())
+    policy.fit_normalizers(train_ds.states, train_ds.actions)
+    obs_n, act_n = train_ds.normalized(policy.obs_normalizer, policy.action_normalizer)
+    loss_fn = loss_by_name(arm["loss"], policy.noise, arm["alpha"] if arm["loss"] == "mixed" else None)
+
+    # fixed validation draw: the same windows, steps and white xi for every arm (eta = L xi for the arm's noise)
+    gv = torch.Generator().manual_seed(10_007 + cfg.split_seed)
+    vo, va = val_ds.normalized(policy.obs_normalizer, policy.action_normalizer)
+    pick = torch.randperm(len(val_ds), generator=gv)[: cfg.n_val_windows]
+    vt = torch.randint(0, cfg.num_train_timesteps, (len(pick),), generator=gv)
+    vxi = torch.randn((len(pick), cfg.pred_horizon, 2), generator=gv)
+    val = (vo[pick], va[pick], vt, policy.noise.color(vxi))
+
+    model = policy.model
+    ema = copy.deepcopy(model).requires_grad_(False)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.95, 0.999), eps=1e-8,
+                            weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, cosine_with_warmup(cfg.warmup_steps, cfg.steps))
+    gen = torch.Generator().manual_seed(cfg.seed + 1)  # steps and noise of the training batches
+
+    n = len(train_ds)
+    B = min(cfg.batch_size, n)
+    spe = max(1, n // B)  # steps per epoch (drop the last partial batch)
+    history: dict[str, list] = {k: [] for k in HISTORY_KEYS}
+    acc = [0.0, 0]  # running sum and count of the current epoch's batch losses
+    wall0 = 0.0
+    ckpt = Checkpointer(workdir)
+    step, state = ckpt.load()
+    cfg_json = json.loads(cfg.to_json())
+    if state is not None:
+        if state.get("config") != cfg_json:
+            old = state.get("config") or {}
+            diff = sorted(k for k in set(old) | set(cfg_json) if old.get(k) != cfg_json.get(k))
+            raise ValueError(f"checkpoint {ckpt.path} was written by another config (fields differ: {diff}); "
+                             "use another workdir or delete the checkpoint")
+        model.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        gen.set_state(state["generator"])
+        history = {k: list(state["history"].get(k, [])) for k in HISTORY_KEYS}
+        acc = [float(state["acc"][0]), int(state["acc"][1])]
+        wall0 = float(state["wall_s"])
+    say = log or (lambda s: None)
+    say(f"{cfg.arm}: {n} training windows from {len(train_eps)} episodes, {len(pick)} validation windows from "
+        f"{len(val_eps)} episodes; batch {B}, {spe} steps/epoch; " + (f"resuming at step {step}" if step else "start"))
+
+    def save_ckpt(k: int, wall: float) -> None:
+        ckpt.save(k, model=model, ema=ema, optimizer=opt.state_dict(), scheduler=sched.state_dict(),
+                  generator=gen.get_state(), history=history, acc=list(acc), wall_s=wall, config=cfg_json)
+
+    stop = cfg.steps if max_steps_this_call is None else min(cfg.steps, step + int(max_steps_this_call))
+    t_start = time.perf_counter()
+    perm, perm_epoch = None, -1
+    bar = (progress(range(step, stop), desc=f"pusht-train {cfg.arm}", total=cfg.steps, initial=step)
+           if show_progress else range(step, stop))
+    model.train()
+    for k in bar:
+        epoch, pos = divmod(k, spe)
+        if epoch != perm_epoch:
+            perm, perm_epoch = _epoch_perm(cfg.seed, epoch, n), epoch
+        idx = perm[pos * B:(pos + 1) * B]
+        x0, cond = act_n[idx], obs_n[idx]
+        t = torch.randint(0, cfg.num_train_timesteps, (len(idx),), generator=gen)
+        xt, eta = q_sample(x0, t, policy.noise, policy.schedule, generator=gen)
+        loss = loss_fn(model(xt, t, policy.condition(cond)), eta)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        ema_update(ema, model, ema_decay(k, cfg.ema_power, cfg.ema_max))
+        loss_v = float(loss.detach())
+        acc[0] += loss_v
+        acc[1] += 1
+        if show_progress and hasattr(bar, "set_postfix"):
+            bar.set_postfix(loss=f"{loss_v:.4f}", epoch=epoch)
+        done = k + 1
+        if pos == spe - 1 or done == cfg.steps:
+            wall = wall0 + time.perf_counter() - t_start
+            vl, vm = _validate(model, policy, val, loss_fn)
+            el, em = _validate(ema, policy, val, loss_fn)
+            for key, v in zip(HISTORY_KEYS, (epoch, done, acc[0] / max(acc[1], 1), vl, vm, el, em,
+                                             sched.get_last_lr()[0], wall)):
+                history[key].append(v)
+            acc = [0.0, 0]
+            model.train()
+        if done % cfg.checkpoint_every == 0 or done == stop:
+            save_ckpt(done, wall0 + time.perf_counter() - t_start)
+    if hasattr(bar, "close"):
+        bar.close()
+    wall = wall0 + time.perf_counter() - t_start
+    final_step = max(step, stop)
+    model.load_state_dict(ema.state_dict())  # the deployed policy is the EMA
+    policy.eval()
+    path = policy.save(workdir / "policy.pt")
+    sps = final_step * B / wall if wall > 0 else float("nan")
+    say(f"{cfg.arm}: step {final_step}/{cfg.steps}, wall {wall:.0f} s, {sps:.0f} samples/s; saved {path}")
+    return TrainResult(policy=policy, history=history, policy_path=path, wall_s=wall, samples_per_s=sps)
+
+
+TRAIN_MODULES = ("bkediff_minimal.pusht.policy", "bkediff_minimal.pusht.train", "bkediff_minimal.nets",
+                 "bkediff_minimal.diffusion", "bkediff_minimal.noise", "bkediff_minimal.losses",
+                 "bkediff_minimal.kernels")
+
+
+def train_cached(cfg: PolicyTrainConfig, data: dict | None = None, show_progress: bool = True,
+                 refresh: bool = False) -> dict[str, Any]:
+    """`train_policy` through the artifact cache (key: config, dataset fingerprint and the producing source).
+
+    Returns the cached dict: history arrays, ``wall_s``, ``samples_per_s`` and ``policy_path`` (load it with
+    `DiffusionPolicy.load`). An interrupted run resumes from its checkpoint in the cache's working folder.
+    """
+    data = load_demonstrations(cfg.dataset) if data is None else data
+    key = {"config": json.loads(cfg.to_json()), "data": dataset_fingerprint(data)}
+
+    def compute(work: Path) -> dict:
+        r = train_policy(cfg, work, data=data, show_progress=show_progress)
+        out = {k: np.asarray(v, dtype=float) for k, v in r.history.items()}
+        out.update(wall_s=r.wall_s, samples_per_s=r.samples_per_s, policy_file="policy.pt")
+        return out
+
+    res = cached(f"pusht_policy/{cfg.arm}", key, TRAIN_MODULES, compute, refresh=refresh)
+    res["policy_path"] = str(Path(res["_dir"]) / res["policy_file"])
+    return res

@@ -1,0 +1,49 @@
+"""The shipped PushT demonstration dataset: layout, size, quality, and bit-exact regeneration of two episodes."""
+import numpy as np
+import pytest
+
+from bkediff_minimal.pusht import dataset
+from bkediff_minimal.pusht.evaluate import EVAL_SEED_START
+from bkediff_minimal.pusht.geometry import coverage
+
+
+@pytest.fixture(scope="module")
+def data():
+    return dataset.load()
+
+
+def test_layout_and_size(data):
+    assert dataset.DEFAULT_PATH.stat().st_size <= 10 * 2**20
+    n = data["episode_ends"][-1]
+    assert data["states"].shape == (n, 5) and data["actions"].shape == (n, 2) and data["coverage"].shape == (n,)
+    assert len(data["seeds"]) == len(data["episode_ends"]) >= 200
+    assert np.all(np.diff(np.r_[0, data["episode_ends"]]) > 0)
+    assert data["meta"]["generator_version"] == dataset.GENERATOR_VERSION
+    assert not set(data["seeds"]) & set(range(EVAL_SEED_START, EVAL_SEED_START + 50))
+
+
+def test_only_successes_and_their_coverage(data):
+    eps = dataset.episodes(data)
+    for e in eps:
+        assert e["coverage"][-1] > 0.95 and np.all(e["coverage"][:-1] <= 0.95)  # ends at the first success
+    # Stored coverage agrees with the geometry of the next stored state of the same episode.
+    e = eps[0]
+    np.testing.assert_allclose(e["coverage"][:-1], [coverage(s[2:]) for s in e["states"][1:]], atol=1e-9)
+
+
+def test_expert_targets_on_the_first_100_demo_seeds(data):
+    seeds = data["attempt_seeds"]
+    first = np.argsort(seeds)[:100]
+    assert np.array_equal(seeds[first], np.arange(dataset.DEMO_SEED_START, dataset.DEMO_SEED_START + 100))
+    assert data["attempt_success"][first].mean() >= 0.8
+    assert data["attempt_max_reward"][first].mean() >= 0.95
+
+
+def test_regenerating_two_episodes_gives_the_shipped_ones_exactly(data):
+    eps = dataset.episodes(data)
+    shortest = sorted(range(len(eps)), key=lambda i: len(eps[i]["actions"]))[:2]
+    for i in shortest:
+        r = dataset.expert_episode(eps[i]["seed"], max_steps=data["meta"]["max_steps"])
+        assert np.array_equal(r["states"], eps[i]["states"])
+        assert np.array_equal(r["actions"], eps[i]["actions"])
+        assert np.array_equal(r["coverage"], eps[i]["coverage"])
