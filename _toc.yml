@@ -3,6 +3,9 @@
 format: jb-book
 root: book/00_intro
 parts:
+  - caption: Manufacturing
+    chapters:
+      - file: book/23_hj_dispatch
   - caption: Reproduction
     chapters:
       - file: book/90_report

@@ -386,12 +386,13 @@ class GaussianMixtureDenoiser:
 
 def exact_output_covariance(method: str, denoiser: GaussianDenoiser, schedule: NoiseSchedule,
                             reverse_noise: GaussianNoise | None = None, num_inference_steps: int = 10,
-                            ddim_eta: float = 0.0, spacing: str = "leading") -> torch.Tensor:
+                            ddim_eta: float = 0.0, spacing: str = "leading", gain_scale: float = 1.0) -> torch.Tensor:
     """Exact covariance of the sampler's output when driven by the (unperturbed) Gaussian denoiser.
 
     Every step is linear, x_prev = A x + w with w ~ N(0, Q), so P_prev = A P A^T + Q from P = Cn at the start.
     `method` in {'ddpm', 'ddim', 'algorithm1'}; no clipping. A second method (besides Monte Carlo) for the tests
-    and the book's comparison of Algorithm 1 with the posterior.
+    and the book's comparison of Algorithm 1 with the posterior. ``gain_scale`` != 1 drives the sampler with the
+    linearly perturbed denoiser eta = gain_scale * eta_hat (its excess loss is `excess_cm_loss`).
     """
     if denoiser.perturb:
         raise ValueError("exact_output_covariance needs an unperturbed (linear) GaussianDenoiser")
@@ -403,7 +404,7 @@ def exact_output_covariance(method: str, denoiser: GaussianDenoiser, schedule: N
     P = Cn.clone()
 
     def gain(t):  # eps_hat = G x at step t
-        return denoiser._gain(ab[t].view(1))[0]
+        return gain_scale * denoiser._gain(ab[t].view(1))[0]
 
     if method in ("ddpm", "algorithm1"):
         for t in range(schedule.num_train_timesteps - 1, -1, -1):
@@ -429,3 +430,87 @@ def exact_output_covariance(method: str, denoiser: GaussianDenoiser, schedule: N
     else:
         raise ValueError(f"method must be 'ddpm', 'ddim' or 'algorithm1', got {method!r}")
     return P
+
+
+# ------------------------------------------------------------------------------------------- training
+def train_denoiser(model: torch.nn.Module, data: torch.Tensor, noise: GaussianNoise, schedule: NoiseSchedule,
+                   loss: str = "mse", alpha: float | None = None, steps: int = 1000, batch_size: int = 64,
+                   lr: float = 1e-3, weight_decay: float = 1e-6, cond: torch.Tensor | None = None,
+                   seed: int = 0, progress_desc: str | None = None) -> list[float]:
+    """The training loop of the paper's Algorithm 1: x_t = sqrt(abar_t) x_0 + sqrt(1-abar_t) eta, eta from `noise`
+    (substitution I), t uniform over the N steps, epsilon regression with `loss` in {'mse', 'cm', 'mixed'}
+    (substitution II; `alpha` for 'mixed'). AdamW, constant learning rate. Returns the per-step training losses.
+    """
+    from .experiments.progress import progress
+    from .losses import loss_by_name
+
+    if data.ndim != 3 or data.shape[1] != noise.t_p:
+        raise ValueError(f"data must have shape (n, t_p={noise.t_p}, d), got {tuple(data.shape)}")
+    if int(steps) != steps or steps < 1 or int(batch_size) != batch_size or batch_size < 1:
+        raise ValueError(f"steps and batch_size must be integers >= 1, got {steps!r}, {batch_size!r}")
+    loss_fn = loss_by_name(loss, noise, alpha)
+    g = torch.Generator().manual_seed(int(seed))
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
+    model.train()
+    history = []
+    for _ in progress(range(int(steps)), desc=progress_desc or f"train ({loss}, {noise.name})"):
+        idx = torch.randint(0, data.shape[0], (int(batch_size),), generator=g)
+        x0 = data[idx]
+        t = torch.randint(0, schedule.num_train_timesteps, (int(batch_size),), generator=g)
+        xt, eta = q_sample(x0, t, noise, schedule, generator=g)
+        pred = model(xt, t, None if cond is None else cond[idx])
+        value = loss_fn(pred, eta)
+        opt.zero_grad(set_to_none=True)
+        value.backward()
+        opt.step()
+        history.append(value.item())
+    model.eval()
+    return history
+
+
+def excess_cm_loss(denoiser: GaussianDenoiser, schedule: NoiseSchedule, gain_scale: float) -> float:
+    """Excess Cameron-Martin loss of the perturbed denoiser gain_scale * eta_hat over the exact one, t uniform.
+
+    The CM loss of any predictor splits into E||L^{-1}(pred - eta_hat)||^2/n plus the irreducible
+    E||L^{-1}(eta - eta_hat)||^2/n. For pred = c eta_hat, eta_hat = G x_t, x_t ~ N(0, S), G = b Cn S^{-1}:
+    (c-1)^2 E||L^{-1} G x_t||^2 / n = (c-1)^2 b^2 Tr(S^{-1} Cn) / n (closed form), averaged over the N steps.
+    """
+    n = denoiser.Cn.shape[0]
+    ab = schedule.alphas_cumprod
+    S = ab[:, None, None] * denoiser.Sigma + (1 - ab)[:, None, None] * denoiser.Cn
+    tr = torch.diagonal(torch.linalg.solve(S, denoiser.Cn.expand_as(S)), dim1=-2, dim2=-1).sum(-1)
+    return float(((gain_scale - 1) ** 2 * (1 - ab) * tr / n).mean())
+
+
+def irreducible_cm_loss(denoiser: GaussianDenoiser, schedule: NoiseSchedule) -> float:
+    """Minimum of the CM loss (the exact denoiser's): E||L^{-1}(eta - eta_hat)||^2 / n, t uniform.
+
+    Cov(eta | x_t) = Cn - b^2 Cn S^{-1} Cn, so the value is (n - b^2 Tr(S^{-1} Cn)) / n per step: positive, so the
+    loss itself never reaches 0 (a bound in sqrt(L_CM) must use the excess loss).
+    """
+    n = denoiser.Cn.shape[0]
+    ab = schedule.alphas_cumprod
+    S = ab[:, None, None] * denoiser.Sigma + (1 - ab)[:, None, None] * denoiser.Cn
+    tr = torch.diagonal(torch.linalg.solve(S, denoiser.Cn.expand_as(S)), dim1=-2, dim2=-1).sum(-1)
+    return float(((n - (1 - ab) * tr) / n).mean())
+
+
+def gaussian_kl(P: torch.Tensor, Q: torch.Tensor) -> float:
+    """KL(N(0, P) || N(0, Q)) = (Tr(Q^{-1} P) - n + log det Q - log det P) / 2 (float64)."""
+    P, Q = P.to(torch.float64), Q.to(torch.float64)
+    n = P.shape[0]
+    return float(0.5 * (torch.trace(torch.linalg.solve(Q, P)) - n + torch.logdet(Q) - torch.logdet(P)))
+
+
+def gaussian_tv(P: torch.Tensor, Q: torch.Tensor, n_mc: int = 20000, seed: int = 0) -> tuple[float, float]:
+    """Total variation between N(0, P) and N(0, Q) by Monte Carlo: TV = E_P[(1 - q/p)_+]. Returns (tv, std err)."""
+    P, Q = P.to(torch.float64), Q.to(torch.float64)
+    g = torch.Generator().manual_seed(int(seed))
+    Lp = torch.linalg.cholesky(P)
+    x = (Lp @ torch.randn(P.shape[0], int(n_mc), generator=g, dtype=torch.float64)).T
+    def logpdf(C):
+        Lc = torch.linalg.cholesky(C)
+        z = torch.linalg.solve_triangular(Lc, x.T, upper=False)
+        return -0.5 * (z**2).sum(0) - torch.log(torch.diagonal(Lc)).sum()
+    v = torch.clamp(1 - torch.exp(logpdf(Q) - logpdf(P)), min=0)
+    return float(v.mean()), float(v.std() / math.sqrt(int(n_mc)))

@@ -84,7 +84,7 @@ def _check_xs(x: torch.Tensor, s, noise: GaussianNoise) -> torch.Tensor:
         raise ValueError(f"s must be a scalar or have shape (B={x.shape[0]},), got {tuple(s.shape)}")
     if not bool(torch.all(s > 0)):
         raise ValueError("s must be > 0 (the reverse residual divides by sqrt(1 - e^{-s}))")
-    return s
+    return s.clone()  # an expanded s shares memory, which forward-mode AD cannot take as a primal
 
 
 def trace_directions(noise: GaussianNoise, d: int, probes: str = "exact", n_probes: int = 8,
@@ -147,7 +147,7 @@ def forward_residual(u: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x:
     Returns R of u's output shape, or a dict of the three terms with ``return_terms``.
     """
     s = torch.as_tensor(s, dtype=x.dtype)
-    s = s.expand(x.shape[0]) if s.ndim == 0 else s
+    s = (s.expand(x.shape[0]) if s.ndim == 0 else s).clone()
     if x.ndim != 3 or x.shape[1] != noise.t_p:
         raise ValueError(f"x must have shape (B, t_p={noise.t_p}, d), got {tuple(x.shape)}")
     x = x.detach()

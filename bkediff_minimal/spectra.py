@@ -113,7 +113,7 @@ class MercerSpectrum:
             if h.shape[0] != self.n:
                 raise ValueError(f"h must have length t_p={self.n}, got shape {h.shape}")
             return h, False
-        if h.ndim < 1 or h.shape[-2] != self.n:
+        if h.ndim < 2 or h.shape[-2] != self.n:
             raise ValueError(f"h must have shape (t_p,) or (..., t_p={self.n}, channels), got {h.shape}")
         return h, True
 
@@ -309,7 +309,7 @@ def cameron_martin_norm_sq_gram(h, K, max_jitter: float = 1e-2) -> np.ndarray | 
             raise ValueError(f"h must have length t_p={n}, got shape {h.shape}")
         z = _tri_solve(L, h[:, None])[:, 0]
         return float(z @ z)
-    if h.shape[-2] != n:
+    if h.ndim < 2 or h.shape[-2] != n:
         raise ValueError(f"h must have shape (t_p,) or (..., t_p={n}, channels), got {h.shape}")
     hb = np.moveaxis(h, -2, 0).reshape(n, -1)
     z = _tri_solve(L, hb)

@@ -37,8 +37,13 @@ def test_missing_inputs_are_never_filled():
 def test_metrics_from_records(tmp_path):
     (tmp_path / "M4.json").write_text(json.dumps({"value": {"infdiff_nrmse": 0.12, "lstm_nrmse": 0.09},
                                                   "profile": "book"}))
+    (tmp_path / "M5.json").write_text(json.dumps({"value": {"precision_infdiff": 0.5, "recall_infdiff": 0.9,
+                                                            "recall_lstm": 0.7}}))
     (tmp_path / "M6.json").write_text(json.dumps({"value": 1.0, "profile": "book"}))
+    (tmp_path / "M10.json").write_text(json.dumps({"value": {"lstm_p_at_1": 3.0}}))
     m = metrics_from_records(tmp_path)
     assert m["InfDiff+HJ"]["rmse"] == 0.12 and m["LSTM+CONWIP"]["rmse"] == 0.09
     assert m["InfDiff+HJ"]["p_at_1"] == 1.0 and m["LSTM+CONWIP"]["p_at_1"] is None
-    assert m["InfDiff+HJ"]["starve"] is None and m["sources"]["M5"] is None
+    assert m["rejected"] == {"LSTM+CONWIP.p_at_1": 3.0}
+    assert m["InfDiff+HJ"]["starve"] == 0.9 and m["LSTM+CONWIP"]["starve"] == 0.7
+    assert m["sources"]["M10"] is None and m["sources"]["M6"] == "book"

@@ -122,3 +122,22 @@ def test_bad_input_raises():
         env.reset(options={"reset_to_state": [1, 2, 3]})
     with pytest.raises(ValueError, match="obs_type"):
         PushTEnv(obs_type="rgb")
+
+
+def test_gif_and_rollout_grid(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from PIL import Image
+
+    from bkediff_minimal.pusht.render import episode_frames, rollout_grid, save_gif
+
+    states = np.array([[100.0 + 5 * t, 100.0, 300.0, 300.0, 0.1 * t] for t in range(6)])
+    actions = states[:, :2] + 10
+    path = save_gif(episode_frames(states, actions, size=64), tmp_path / "ep.gif")
+    with Image.open(path) as im:
+        assert im.n_frames == 6 and im.size == (64, 64)
+    fig = rollout_grid(states, actions, rows=3, cols=4, size=48)
+    assert len(fig.axes) == 12
+    with pytest.raises(ValueError, match="frames"):
+        save_gif([], tmp_path / "none.gif")

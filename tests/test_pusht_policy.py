@@ -159,7 +159,10 @@ def test_train_resume_continues_the_step_counter_and_matches_one_run(tmp_path):
     assert all(s <= 3 for s in r1.history["step"])
     step, state = Checkpointer(tmp_path / "a").load()
     assert step == 3 and state["config"]["arm"] == "colored-mixed0.5"
+    r_t = train_policy(cfg, tmp_path / "a", data=d, show_progress=False, max_wall_s=0.0)  # one step, then stop
+    assert r_t.step == 4 and Checkpointer(tmp_path / "a").load()[0] == 4
     r2 = train_policy(cfg, tmp_path / "a", data=d, show_progress=False)
+    assert r2.step == cfg.steps
     assert r2.history["step"][-1] == cfg.steps
     ref = train_policy(cfg, tmp_path / "b", data=d, show_progress=False)
     assert ref.history["step"] == r2.history["step"]

@@ -250,3 +250,11 @@ def test_regularity_measures():
         spectra.quadratic_variation(np.ones(5), t)
     with pytest.raises(ValueError, match="> 0"):
         spectra.growth_exponent([1, 2], [1.0, 0.0])
+
+
+def test_scalar_input_is_rejected_with_a_clear_error():
+    sp = spectra.matern_spectrum(5)
+    with pytest.raises(ValueError, match="t_p=5"):
+        sp.coefficients(1.0)
+    with pytest.raises(ValueError, match="t_p=5"):
+        spectra.cameron_martin_norm_sq_gram(1.0, matern_gram(time_grid(5)))

@@ -16,7 +16,35 @@ import torch
 from ..experiments.artifacts import cached
 from .configs import ForecastConfig
 from .datasets import WindowSplits, starvation_events
-from .forecasters import MODULES, _tensors, load_forecasters, make_splits, sample_paths, train_forecasters
+from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample
+from .forecasters import MODULES, _tensors, forecast_noise, load_forecasters, make_splits, train_forecasters
+
+
+@torch.no_grad()
+def sample_paths(model, past_z: torch.Tensor, cfg: ForecastConfig, n_samples: int, seed: int = 0,
+                 sampler: str = "ddim", batch: int = 4096) -> torch.Tensor:
+    """Sample paths (B, n_samples, H, d) in z-space; colored reverse noise (substitution III).
+
+    ``sampler='ddim'``: DDIM with eta = 1 (stochastic, the DDPM variance) on ``cfg.ddim_steps`` steps;
+    ``'ddpm'``: all ``cfg.diffusion_steps`` ancestral steps.
+    """
+    noise, schedule = forecast_noise(cfg), NoiseSchedule(cfg.diffusion_steps)
+    B, d = past_z.shape[0], past_z.shape[-1]
+    cond = past_z.flatten(1).repeat_interleave(n_samples, 0)
+    gen = torch.Generator().manual_seed(seed)
+    out = []
+    for i in range(0, len(cond), batch):
+        c = cond[i:i + batch]
+        shape = (len(c), cfg.horizon, d)
+        if sampler == "ddim":
+            x = ddim_sample(model, shape, noise, schedule, cond=c, num_inference_steps=cfg.ddim_steps, eta=1.0,
+                            generator=gen)
+        elif sampler == "ddpm":
+            x = ddpm_sample(model, shape, noise, schedule, cond=c, generator=gen)
+        else:
+            raise ValueError(f"sampler={sampler!r}; expected 'ddim' or 'ddpm'")
+        out.append(x)
+    return torch.cat(out).view(B, n_samples, cfg.horizon, d)
 
 
 def rmse_metrics(pred_jobs: np.ndarray, truth_jobs: np.ndarray, splits: WindowSplits, wip_cap: int) -> dict:
@@ -50,6 +78,7 @@ def run_forecasting(cfg: ForecastConfig, refresh: bool = False) -> dict:
         splits, _ = make_splits(cfg)
         line = cfg.line_config()
         diff, lstm = load_forecasters(cfg, trained)
+        diff_mse, _ = load_forecasters(cfg, trained, arm="mse")
 
         tp, _ = _tensors(splits, "test")
         truth = splits.test.future
@@ -59,6 +88,8 @@ def run_forecasting(cfg: ForecastConfig, refresh: bool = False) -> dict:
         paths = splits.denormalize(sample_paths(diff, tp, cfg, cfg.n_samples, seed=cfg.seed + 1).numpy())
         sample_s = time.perf_counter() - t0
         diff_pred = paths.mean(1)
+        paths_mse = splits.denormalize(sample_paths(diff_mse, tp, cfg, cfg.n_samples, seed=cfg.seed + 1).numpy())
+        mse_pred = paths_mse.mean(1)
         last = np.repeat(splits.test.past[:, -1:], cfg.horizon, axis=1)  # persistence: the last snapshot
         train_mean = np.broadcast_to(splits.mean, truth.shape)
 
@@ -67,6 +98,8 @@ def run_forecasting(cfg: ForecastConfig, refresh: bool = False) -> dict:
         ev = {
             "infdiff_paths": event_metrics(p_event >= 0.5, true_ev),
             "infdiff_mean": event_metrics(starvation_events(diff_pred, cfg.starvation_run), true_ev),
+            "colored_mse_paths": event_metrics(starvation_events(paths_mse, cfg.starvation_run).mean(1) >= 0.5,
+                                               true_ev),
             "lstm": event_metrics(starvation_events(lstm_pred, cfg.starvation_run), true_ev),
             "persistence": event_metrics(starvation_events(last, cfg.starvation_run), true_ev),
         }
@@ -76,21 +109,28 @@ def run_forecasting(cfg: ForecastConfig, refresh: bool = False) -> dict:
             "lstm": event_metrics(starvation_events(lstm_pred, 1), lit_true),
             "always": event_metrics(np.ones_like(lit_true), lit_true),
         }
-        cover = np.mean((truth >= np.percentile(paths, 10, axis=1)) & (truth <= np.percentile(paths, 90, axis=1)))
+        def coverage(p):
+            return float(np.mean((truth >= np.percentile(p, 10, axis=1)) & (truth <= np.percentile(p, 90, axis=1))))
+
         n_fan = min(8, len(truth))
         return {
             "metrics": {name: rmse_metrics(p, truth, splits, line.wip_cap)
-                        for name, p in (("infdiff", diff_pred), ("lstm", lstm_pred), ("persistence", last),
-                                        ("train_mean", train_mean))},
-            "events": ev, "events_literal": ev_lit, "coverage_10_90": float(cover),
-            "infdiff_info": trained["infdiff_info"], "lstm_info": trained["lstm_info"],
+                        for name, p in (("infdiff", diff_pred), ("colored_mse", mse_pred), ("lstm", lstm_pred),
+                                        ("persistence", last), ("train_mean", train_mean))},
+            "events": ev, "events_literal": ev_lit,
+            "coverage_10_90": {"infdiff": coverage(paths), "colored_mse": coverage(paths_mse)},
+            "path_std": {"infdiff": paths.std(1).mean(0).mean(0).tolist(),
+                         "colored_mse": paths_mse.std(1).mean(0).mean(0).tolist(),
+                         "truth_conditional_proxy": np.abs(truth - lstm_pred).mean((0, 1)).tolist()},
+            "infdiff_info": trained["infdiff_info"], "infdiff_mse_info": trained["infdiff_mse_info"],
+            "lstm_info": trained["lstm_info"],
             "train_s": {**trained["train_s"], "sampling": sample_s},
             "n_windows": {k: len(getattr(splits, k)) for k in ("train", "val", "test")},
             "bounds": {k: list(map(int, v)) for k, v in splits.bounds.items()},
             "mean": splits.mean, "std": splits.std,
             "fan_past": splits.test.past[:n_fan], "fan_truth": truth[:n_fan], "fan_paths": paths[:n_fan],
-            "fan_lstm": lstm_pred[:n_fan],
-            "test_truth_first": truth[:, 0], "test_lstm": lstm_pred, "test_infdiff": diff_pred, "test_truth": truth,
+            "fan_lstm": lstm_pred[:n_fan], "fan_paths_mse": paths_mse[:n_fan],
+            "test_lstm": lstm_pred, "test_infdiff": diff_pred, "test_colored_mse": mse_pred, "test_truth": truth,
         }
 
     return cached("conwip_forecast_eval", cfg, MODULES + ["bkediff_minimal.conwip.forecast_eval"], compute,

@@ -5,7 +5,9 @@
 Matérn-3/2 colored over the horizon, ``ColoredNoise(16, length_scale=0.25, variance=2.0)`` on t_i = i/15
 (substitution I); the loss is the Cameron-Martin loss ||L^{-1}(eta_theta - eta)||^2 / (t_p d) (substitution II);
 samples come from DDIM with eta = 1 and the same colored reverse noise (substitution III) or from full DDPM.
-The point forecast is the mean of the sample paths; the paths themselves give event probabilities.
+The point forecast is the mean of the sample paths; the paths themselves give event probabilities (sampling and
+metrics: `conwip.forecast_eval`). For comparison the same network is also trained on the same colored noise with
+plain MSE.
 
 *LSTM* (the paper's "LSTM+CONWIP" forecaster): ``LSTMForecaster`` maps the past window to the whole 16-step
 forecast at once, trained with MSE on the same z-scored windows.
@@ -25,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample, q_sample
+from ..diffusion import NoiseSchedule, q_sample
 from ..experiments.artifacts import Checkpointer, cached, load_state_dict, save_state_dict
 from ..experiments.progress import progress
 from ..losses import cameron_martin_loss, mse_loss
@@ -93,7 +95,7 @@ def _train(model, loss_fn, val_fn, train_past, train_fut, steps, batch, lr, val_
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         sched.step()
-        running.append(float(loss))
+        running.append(loss.item())
         if (step + 1) % val_every == 0 or step + 1 == steps:
             model.eval()
             v = float(val_fn(model))
@@ -117,8 +119,15 @@ def diffusion_loss(model, past, fut, noise, schedule, gen, loss="cm"):
     return cameron_martin_loss(eta_hat, eta, noise) if loss == "cm" else mse_loss(eta_hat, eta)
 
 
-def train_infdiff(cfg: ForecastConfig, splits: WindowSplits, workdir=None):
-    """Train the InfDiff forecaster; returns (model, info) with the validation CM-loss history."""
+def train_infdiff(cfg: ForecastConfig, splits: WindowSplits, workdir=None, loss: str = "cm"):
+    """Train the InfDiff forecaster; returns (model, info) with the validation-loss history.
+
+    ``loss='cm'`` is the paper's Cameron-Martin loss; ``'mse'`` trains the same network on the same colored noise
+    with plain MSE (the arm most function-space diffusion work uses), for comparison. Validation uses the training
+    loss; the CM loss on the validation draw is recorded for both (``history['val_cm']``).
+    """
+    if loss not in ("cm", "mse"):
+        raise ValueError(f"loss={loss!r}; expected 'cm' or 'mse'")
     torch.set_num_threads(1)
     noise, schedule = forecast_noise(cfg), NoiseSchedule(cfg.diffusion_steps)
     model = make_infdiff(cfg, splits.train.past.shape[-1])
@@ -130,12 +139,18 @@ def train_infdiff(cfg: ForecastConfig, splits: WindowSplits, workdir=None):
     vt = torch.randint(0, schedule.num_train_timesteps, (len(vp),), generator=g)
     vx, veta = q_sample(vf, vt, noise, schedule, generator=g)
 
+    val_cm = []
+
     @torch.no_grad()
     def val_fn(m):
-        return cameron_martin_loss(m(vx, vt, vp.flatten(1)), veta, noise)
+        e = m(vx, vt, vp.flatten(1))
+        val_cm.append(float(cameron_martin_loss(e, veta, noise)))
+        return val_cm[-1] if loss == "cm" else float(mse_loss(e, veta))
 
-    info = _train(model, lambda m, p, f, gen: diffusion_loss(m, p, f, noise, schedule, gen), val_fn, tp, tf,
-                  cfg.train_steps, cfg.batch_size, cfg.lr, cfg.val_every, cfg.train_seed, workdir, "infdiff")
+    desc = "infdiff" if loss == "cm" else "infdiff_mse"
+    info = _train(model, lambda m, p, f, gen: diffusion_loss(m, p, f, noise, schedule, gen, loss), val_fn, tp, tf,
+                  cfg.train_steps, cfg.batch_size, cfg.lr, cfg.val_every, cfg.train_seed, workdir, desc)
+    info["history"]["val_cm"] = val_cm[-len(info["history"]["val"]):]
     model.eval()
     return model, info
 
@@ -157,34 +172,6 @@ def train_lstm(cfg: ForecastConfig, splits: WindowSplits, workdir=None):
     return model, info
 
 
-# ------------------------------------------------------------------------------------------- forecasting
-@torch.no_grad()
-def sample_paths(model, past_z: torch.Tensor, cfg: ForecastConfig, n_samples: int, seed: int = 0,
-                 sampler: str = "ddim", batch: int = 4096) -> torch.Tensor:
-    """Sample paths (B, n_samples, H, d) in z-space; colored reverse noise (substitution III).
-
-    ``sampler='ddim'``: DDIM with eta = 1 (stochastic, the DDPM variance) on ``cfg.ddim_steps`` steps;
-    ``'ddpm'``: all ``cfg.diffusion_steps`` ancestral steps.
-    """
-    noise, schedule = forecast_noise(cfg), NoiseSchedule(cfg.diffusion_steps)
-    B, d = past_z.shape[0], past_z.shape[-1]
-    cond = past_z.flatten(1).repeat_interleave(n_samples, 0)
-    gen = torch.Generator().manual_seed(seed)
-    out = []
-    for i in range(0, len(cond), batch):
-        c = cond[i:i + batch]
-        shape = (len(c), cfg.horizon, d)
-        if sampler == "ddim":
-            x = ddim_sample(model, shape, noise, schedule, cond=c, num_inference_steps=cfg.ddim_steps, eta=1.0,
-                            generator=gen)
-        elif sampler == "ddpm":
-            x = ddpm_sample(model, shape, noise, schedule, cond=c, generator=gen)
-        else:
-            raise ValueError(f"sampler={sampler!r}; expected 'ddim' or 'ddpm'")
-        out.append(x)
-    return torch.cat(out).view(B, n_samples, cfg.horizon, d)
-
-
 def train_forecasters(cfg: ForecastConfig, refresh: bool = False) -> dict:
     """Train both forecasters on the same windows (cached: weights in ``result['_dir']``, histories, timings)."""
 
@@ -193,19 +180,29 @@ def train_forecasters(cfg: ForecastConfig, refresh: bool = False) -> dict:
         t0 = time.perf_counter()
         lstm, lstm_info = train_lstm(cfg, splits, work)
         lstm_s = time.perf_counter() - t0
+        save_state_dict(lstm, work / "lstm.pt")
         t0 = time.perf_counter()
-        diff, diff_info = train_infdiff(cfg, splits, work)
+        diff, diff_info = train_infdiff(cfg, splits, work, loss="cm")
         diff_s = time.perf_counter() - t0
-        save_state_dict(lstm, work / "lstm.pt"), save_state_dict(diff, work / "infdiff.pt")
-        return {"infdiff_info": diff_info, "lstm_info": lstm_info, "train_s": {"lstm": lstm_s, "infdiff": diff_s}}
+        save_state_dict(diff, work / "infdiff.pt")
+        t0 = time.perf_counter()
+        diff_mse, mse_info = train_infdiff(cfg, splits, work, loss="mse")
+        mse_s = time.perf_counter() - t0
+        save_state_dict(diff_mse, work / "infdiff_mse.pt")
+        return {"infdiff_info": diff_info, "infdiff_mse_info": mse_info, "lstm_info": lstm_info,
+                "train_s": {"lstm": lstm_s, "infdiff": diff_s, "infdiff_mse": mse_s}}
 
     return cached("conwip_forecasters", cfg, MODULES, compute, refresh=refresh)
 
 
-def load_forecasters(cfg: ForecastConfig, result: dict | None = None):
-    """The trained (InfDiff, LSTM) networks of `train_forecasters(cfg)` (training them if not cached)."""
+def load_forecasters(cfg: ForecastConfig, result: dict | None = None, arm: str = "cm"):
+    """The trained (InfDiff, LSTM) networks of `train_forecasters(cfg)` (training them if not cached).
+
+    ``arm='cm'``: the paper's InfDiff (colored noise + CM loss); ``'mse'``: colored noise + MSE.
+    """
     result = train_forecasters(cfg) if result is None else result
     d = Path(result["_dir"])
-    diff = load_state_dict(make_infdiff(cfg), d / "infdiff.pt").eval()
+    name = {"cm": "infdiff.pt", "mse": "infdiff_mse.pt"}[arm]
+    diff = load_state_dict(make_infdiff(cfg), d / name).eval()
     lstm = load_state_dict(make_lstm(cfg), d / "lstm.pt").eval()
     return diff, lstm

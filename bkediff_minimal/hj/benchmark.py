@@ -53,14 +53,18 @@ def composite_score(rmse=None, starve=None, safety=None, p_at_1=None) -> dict:
     return dict(score=float("nan") if missing else partial, terms=terms, missing=missing, partial=partial)
 
 
-def _pick(value, names: tuple):
-    """A number from a record's value: the value itself, or the entry of a dict whose key contains a name."""
+def _pick(value, names: tuple, prefer: str = ""):
+    """A number from a record's value: the value itself, or the entry of a dict whose key contains one of
+    `names` (keys that also contain `prefer` first, e.g. ``recall_infdiff`` before ``precision_infdiff``)."""
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     if isinstance(value, dict):
-        for key, v in value.items():
-            if any(n in key.lower() for n in names) and isinstance(v, (int, float)) and not isinstance(v, bool):
-                return float(v)
+        number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+        for need_prefer in ((True, False) if prefer else (False,)):
+            for key, v in value.items():
+                k = key.lower()
+                if any(n in k for n in names) and (prefer in k or not need_prefer) and number(v):
+                    return float(v)
     return None
 
 
@@ -68,7 +72,8 @@ def metrics_from_records(folder: Path) -> dict:
     """Forecaster and detector inputs of both pipelines from report records ``<folder>/<id>.json``.
 
     M4 (normalised RMSE, InfDiff vs LSTM), M5 (starvation recall), M6 (InfDiff residual P@1), M10 (LSTM+CONWIP
-    P@1). A value is taken only where the record holds a number for that pipeline; everything else stays None.
+    P@1). A value is taken only where the record holds a number in [0, 1] for that pipeline; everything else
+    stays None (numbers outside [0, 1] are listed under ``rejected``).
     """
     recs = {}
     for cid in ("M4", "M5", "M6", "M10"):
@@ -83,10 +88,17 @@ def metrics_from_records(folder: Path) -> dict:
         inf["rmse"], lstm["rmse"] = _pick(v4, ("infdiff", "inf_diff", "diffusion")), _pick(v4, ("lstm",))
     v5 = val("M5")
     if isinstance(v5, dict):
-        inf["starve"], lstm["starve"] = _pick(v5, ("infdiff", "inf_diff", "diffusion")), _pick(v5, ("lstm",))
+        inf["starve"] = _pick(v5, ("infdiff", "inf_diff", "diffusion"), prefer="recall")
+        lstm["starve"] = _pick(v5, ("lstm",), prefer="recall")
     else:
         inf["starve"] = _pick(v5, ())
     inf["p_at_1"] = _pick(val("M6"), ("p_at_1", "p@1", "precision"))
     lstm["p_at_1"] = _pick(val("M10"), ("lstm", "p_at_1", "p@1", "precision"))
     sources = {cid: (r or {}).get("profile") for cid, r in recs.items()}
-    return {"InfDiff+HJ": inf, "LSTM+CONWIP": lstm, "sources": sources}
+    rejected = {}
+    for name, d in (("InfDiff+HJ", inf), ("LSTM+CONWIP", lstm)):
+        for k, v in list(d.items()):
+            if v is not None and not 0.0 <= v <= 1.0:  # not a rate: never fed into the score
+                rejected[f"{name}.{k}"] = v
+                d[k] = None
+    return {"InfDiff+HJ": inf, "LSTM+CONWIP": lstm, "sources": sources, "rejected": rejected}

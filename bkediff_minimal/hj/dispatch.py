@@ -6,8 +6,8 @@ nodes, dx = 0.25). Failure: q_c > 20 (deadlock: the whole WIP cap piled at the b
 
     l(x) = min(q_c_max - q_c, q_d - q_d_min)                      (negative exactly inside the failure set)
 
-is the signed distance to the failure set inside the safe region (the failure set's own interior gets the
-max-norm-like value of a min of two half-planes, which keeps the zero level set exact). Two dynamics:
+is the signed distance to the failure set inside the safe region (in the corner q_c > 20, q_d < 1 it is not the
+Euclidean distance, which does not matter: only the sign and the zero level set are certified). Two dynamics:
 
 * **public example** (the example that accompanies the paper's HJ tool; DESIGN.md): u = (u1, u2) in {0, 1}^2
   gates the *services* of S2 and S3,  q_c' = lambda - u1 mu_c,  q_d' = u1 mu_c - u2 mu_d,

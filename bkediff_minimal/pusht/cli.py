@@ -47,3 +47,11 @@ COMMANDS = {
     "pusht-dataset": ("generate the PushT expert demonstrations (parallel)", _dataset_args, _dataset_run),
     "pusht-evaluate": ("score the PushT expert or a random policy on the evaluation seeds", _eval_args, _eval_run),
 }
+
+try:  # the policy commands (pusht-train, pusht-policy-eval) live with the policy code
+    from .policy_cli import COMMANDS as _POLICY_COMMANDS
+except ModuleNotFoundError as e:  # policy code absent from this copy
+    if not (e.name or "").startswith("bkediff_minimal"):
+        raise
+    _POLICY_COMMANDS = {}
+COMMANDS.update(_POLICY_COMMANDS)

@@ -86,7 +86,8 @@ def generate(n_episodes: int = 200, max_steps: int = 300, seed_start: int = DEMO
             for r in it:
                 results.append(r)
                 bar.set_postfix(tried=len(results), failed=sum(not q["success"] for q in results), refresh=False)
-                bar.update(int(r["success"]))
+                if r["success"] and bar.n < n_episodes:
+                    bar.update(1)
     finally:
         if pool:
             pool.close()

@@ -31,7 +31,10 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", default=None, help="demonstration .npz (default: the shipped one)")
     p.add_argument("--stop-after", type=int, default=None,
                    help="stop after this many steps in this sitting (checkpointed; rerun to continue)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop after this many minutes in this sitting (checkpointed; rerun to continue)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: torch's; use 1 when other work shares the cores)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -53,15 +56,16 @@ def _train_run(args: argparse.Namespace) -> int:
     print(cfg.describe(args.profile))
     print(f"workdir: {work} (rerun the same command to resume)", flush=True)
     r = train_policy(cfg, work, show_progress=not args.no_progress, log=lambda s: print(s, flush=True),
-                     max_steps_this_call=args.stop_after)
+                     max_steps_this_call=args.stop_after,
+                     max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes)
     h = r.history
-    if h["step"] and h["step"][-1] < cfg.steps:
-        print(f"stopped at step {h['step'][-1]} of {cfg.steps}; rerun to continue")
+    if r.step < cfg.steps:
+        print(f"stopped at step {r.step} of {cfg.steps}; rerun the same command to continue")
     out.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(r.policy_path, out)
     hist = out.with_name(out.name + ".history.json")
     hist.write_text(json.dumps(dict(config=json.loads(cfg.to_json()), history=h, wall_s=r.wall_s,
-                                    samples_per_s=r.samples_per_s), indent=1))
+                                    samples_per_s=r.samples_per_s, step=r.step), indent=1))
     last = {k: (round(v[-1], 5) if v else None) for k, v in h.items()}
     print(f"wrote {out} and {hist}; last epoch: {last}")
     return 0

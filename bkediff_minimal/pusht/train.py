@@ -200,6 +200,7 @@ class TrainResult:
     policy_path: Path
     wall_s: float
     samples_per_s: float
+    step: int = 0  # optimizer steps done (== config.steps when complete)
 
 
 def _epoch_perm(seed: int, epoch: int, n: int) -> torch.Tensor:
@@ -225,11 +226,13 @@ HISTORY_KEYS = ("epoch", "step", "train_loss", "val_loss", "val_mse", "ema_val_l
 
 
 def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None = None, show_progress: bool = True,
-                 log: Callable[[str], None] | None = None, max_steps_this_call: int | None = None) -> TrainResult:
+                 log: Callable[[str], None] | None = None, max_steps_this_call: int | None = None,
+                 max_wall_s: float | None = None) -> TrainResult:
     """Train (or resume) one arm in `workdir`; returns the EMA policy, saved as ``workdir/policy.pt``.
 
     `data` is a demonstration dict (states, actions, episode_ends); default `load_demonstrations(cfg.dataset)`.
-    `max_steps_this_call` stops early after that many steps (leaving a checkpoint; for tests and sittings).
+    `max_steps_this_call` stops after that many steps, `max_wall_s` after that many seconds of this call (both
+    leave a checkpoint; call again to continue: for tests and for long runs done in sittings).
     History (one entry per epoch and one at the end): epoch, step, train_loss (mean of the arm's loss over the
     epoch's batches), val_loss / val_mse (raw weights) and ema_val_loss / ema_val_mse (EMA weights) on the fixed
     held-out draw, lr, wall_s (training time so far).
@@ -299,6 +302,7 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     stop = cfg.steps if max_steps_this_call is None else min(cfg.steps, step + int(max_steps_this_call))
     t_start = time.perf_counter()
     perm, perm_epoch = None, -1
+    final_step = step
     bar = (progress(range(step, stop), desc=f"pusht-train {cfg.arm}", total=cfg.steps, initial=step)
            if show_progress else range(step, stop))
     model.train()
@@ -331,18 +335,22 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
                 history[key].append(v)
             acc = [0.0, 0]
             model.train()
-        if done % cfg.checkpoint_every == 0 or done == stop:
+        out_of_time = max_wall_s is not None and time.perf_counter() - t_start > max_wall_s
+        if done % cfg.checkpoint_every == 0 or done == stop or out_of_time:
             save_ckpt(done, wall0 + time.perf_counter() - t_start)
+        final_step = done
+        if out_of_time:
+            break
     if hasattr(bar, "close"):
         bar.close()
     wall = wall0 + time.perf_counter() - t_start
-    final_step = max(step, stop)
     model.load_state_dict(ema.state_dict())  # the deployed policy is the EMA
     policy.eval()
     path = policy.save(workdir / "policy.pt")
-    sps = final_step * B / wall if wall > 0 else float("nan")
+    sps = (final_step - step) * B / (wall - wall0) if wall > wall0 else float("nan")  # this call's rate
     say(f"{cfg.arm}: step {final_step}/{cfg.steps}, wall {wall:.0f} s, {sps:.0f} samples/s; saved {path}")
-    return TrainResult(policy=policy, history=history, policy_path=path, wall_s=wall, samples_per_s=sps)
+    return TrainResult(policy=policy, history=history, policy_path=path, wall_s=wall, samples_per_s=sps,
+                       step=final_step)
 
 
 TRAIN_MODULES = ("bkediff_minimal.pusht.policy", "bkediff_minimal.pusht.train", "bkediff_minimal.nets",
