@@ -3,6 +3,9 @@
 format: jb-book
 root: book/00_intro
 parts:
+  - caption: PushT
+    chapters:
+      - file: book/10_pusht_benchmark
   - caption: Manufacturing
     chapters:
       - file: book/23_hj_dispatch

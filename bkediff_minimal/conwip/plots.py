@@ -15,7 +15,7 @@ def draw_line_diagram(ax, config: LineConfig | None = None) -> None:
     mu = cfg.service_rates()
     n = cfg.n_stations
     ax.set_xlim(-2.2, 2.0 * n + 0.8)
-    ax.set_ylim(-1.8, 1.9)
+    ax.set_ylim(-1.5, 1.2)
     ax.axis("off")
     arrow = dict(arrowstyle="-|>", mutation_scale=14, lw=1.4, color="0.2")
     ax.text(-2.1, 0.0, f"arrivals\nPoisson\n$\\lambda$={cfg.arrival_rate:g}", ha="left", va="center", fontsize=8)
@@ -40,10 +40,11 @@ def draw_line_diagram(ax, config: LineConfig | None = None) -> None:
     ax.add_patch(FancyArrowPatch((xe, 0.0), (xe + 0.7, 0.0), **arrow))
     ax.text(xe + 0.75, 0.0, "exit", va="center", fontsize=8)
     # the CONWIP card loop: a card returns from the exit to the release point
-    loop = FancyArrowPatch((xe + 0.3, -0.1), (-0.35, -0.1), connectionstyle="arc3,rad=0.25",
-                           arrowstyle="-|>", mutation_scale=12, lw=1.2, color="#1b7837", ls="--")
-    ax.add_patch(loop)
-    ax.text(n - 0.2, -1.55, f"CONWIP cards: at most {cfg.wip_cap} jobs in the line; "
+    green = "#1b7837"
+    ax.plot([xe + 0.4, xe + 0.4, -0.6, -0.6], [-0.05, -0.95, -0.95, -0.75], color=green, ls="--", lw=1.2)
+    ax.add_patch(FancyArrowPatch((-0.6, -0.8), (-0.6, -0.3), arrowstyle="-|>", mutation_scale=12, lw=1.2,
+                                 color=green))
+    ax.text(n - 0.2, -1.35, f"CONWIP cards: at most {cfg.wip_cap} jobs in the line; "
             "a job leaving S%d frees a card for the next outside job" % n, ha="center", fontsize=8,
             color="#1b7837")
 
