@@ -29,7 +29,7 @@ sphinx:
     nb_execution_raise_on_error: true
     nb_merge_streams: true
     nb_render_markdown_format: myst
-    suppress_warnings: ["mystnb.unknown_mime_type"]
+    suppress_warnings: ["mystnb.unknown_mime_type", "bibtex.duplicate_citation"]
     mathjax3_config:
       tex:
         macros:

@@ -3,6 +3,11 @@
 format: jb-book
 root: book/00_intro
 parts:
+  - caption: Theory
+    chapters:
+      - file: book/01_gaussian_measures
+      - file: book/02_mercer_spectra
+      - file: book/03_ou_modes
   - caption: PushT
     chapters:
       - file: book/10_pusht_benchmark

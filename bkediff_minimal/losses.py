@@ -76,7 +76,7 @@ def cameron_martin_loss_spectral(eta_hat: torch.Tensor, eta: torch.Tensor, noise
     lam, U = torch.linalg.eigh(noise.cov)
     v = (eta_hat - eta).to(torch.float64)
     coef = torch.matmul(U.T, v)  # (..., t_p, d): coordinates of v in the eigenbasis
-    per = (coef**2 / lam[:, None]).flatten(-2).sum(-1) / v[0].numel()
+    per = (coef**2 / lam[:, None]).flatten(-2).sum(-1) / (v.shape[-2] * v.shape[-1])
     return per.mean().to(eta.dtype)
 
 

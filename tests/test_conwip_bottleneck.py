@@ -25,7 +25,7 @@ def _setup():
 def test_exact_denoiser_has_zero_station_residual():
     noise, den, x, g = _setup()
     r = station_residual(den.eps_s, x, torch.full((2,), 0.4, dtype=torch.float64), noise, probes=0)
-    assert r.shape == (4, D)
+    assert r.shape == (2, D)
     assert float(r.max()) < 1e-6
 
 

@@ -1,0 +1,51 @@
+"""Commands of the CONWIP part: ``python -m bkediff_minimal conwip-bench | conwip-forecast | conwip-detect``."""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+
+def _bench_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=int, default=500_000, help="simulated time steps (paper: 500,000)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _bench_run(args) -> int:
+    from .line import LineConfig, simulate_line
+
+    t0 = time.perf_counter()
+    tr = simulate_line(LineConfig(), args.steps, args.seed)
+    dt = time.perf_counter() - t0
+    print(f"{args.steps} steps in {dt:.2f} s: {args.steps / dt:,.0f} steps/s; throughput {tr.throughput:.4f}")
+    return 0
+
+
+def _profile_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", default=None, help="ci | book | paper (default: BKEDIFF_PROFILE)")
+
+
+def _forecast_run(args) -> int:
+    from .configs import ForecastConfig
+    from .forecast_eval import run_forecasting
+
+    res = run_forecasting(ForecastConfig.for_profile(args.profile))
+    print(json.dumps({k: {m: v[m] for m in ("rmse", "rmse_over_cap")} for k, v in res["metrics"].items()}, indent=1))
+    return 0
+
+
+def _detect_run(args) -> int:
+    from .bottleneck import DetectorConfig, run_detector_study
+    from .configs import ForecastConfig
+
+    res = run_detector_study(DetectorConfig.for_profile(args.profile), ForecastConfig.for_profile(args.profile))
+    print(json.dumps({d: {k: m[k] for k in ("p_at_1", "f1", "snr")} for d, m in res["main_metrics"].items()},
+                     indent=1))
+    return 0
+
+
+COMMANDS = {
+    "conwip-bench": ("simulated CONWIP steps per second", _bench_args, _bench_run),
+    "conwip-forecast": ("train and evaluate the WIP forecasters (cached)", _profile_args, _forecast_run),
+    "conwip-detect": ("run the bottleneck-detector study (cached)", _profile_args, _detect_run),
+}
