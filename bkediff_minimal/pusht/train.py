@@ -23,7 +23,6 @@ losses are on different scales.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import hashlib
 import json
 import math
