@@ -8,6 +8,8 @@ parts:
       - file: book/01_gaussian_measures
       - file: book/02_mercer_spectra
       - file: book/03_ou_modes
+      - file: book/04_substitutions
+      - file: book/05_kolmogorov_residual
   - caption: PushT
     chapters:
       - file: book/10_pusht_benchmark

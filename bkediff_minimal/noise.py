@@ -64,7 +64,10 @@ class GaussianNoise:
         """L^{-1} x along the time axis, by a triangular solve."""
         self._check(x, "x")
         L = self._L_for(x)
-        return torch.linalg.solve_triangular(L, x, upper=False)
+        # one solve with all batch columns side by side: (t_p, B*d) is ~2x faster than a batched solve
+        cols = x.movedim(-2, 0).reshape(self.t_p, -1)
+        out = torch.linalg.solve_triangular(L, cols, upper=False)
+        return out.reshape(x.movedim(-2, 0).shape).movedim(0, -2)
 
     def sample(self, shape, generator: torch.Generator | None = None, device=None) -> torch.Tensor:
         """A draw of shape (..., t_p, channels) from N(0, C (x) I)."""

@@ -5,6 +5,10 @@ os.environ.setdefault("BKEDIFF_PROGRESS", "0")
 
 
 import pytest
+import torch
+
+# One thread: the tests' tensors are small, and two threads on two (possibly shared) cores only add overhead.
+torch.set_num_threads(1)
 
 
 @pytest.fixture(autouse=True)
