@@ -15,6 +15,9 @@ parts:
       - file: book/10_pusht_benchmark
   - caption: Manufacturing
     chapters:
+      - file: book/20_conwip_line
+      - file: book/21_wip_forecasting
+      - file: book/22_bottleneck_detection
       - file: book/23_hj_dispatch
   - caption: Reproduction
     chapters:

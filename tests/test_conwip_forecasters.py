@@ -57,3 +57,19 @@ def test_metrics_on_known_values():
     np.testing.assert_allclose(m["rmse_per_station"], 2.0)
     e = event_metrics(np.array([1, 1, 0, 0], bool), np.array([1, 0, 1, 0], bool))
     assert e["recall"] == 0.5 and e["precision"] == 0.5 and e["base_rate"] == 0.5
+
+
+def test_mode_errors_of_an_identity_predictor():
+    # eps_hat(x_t) = x_t is exact at the last step (x_t = eta up to sqrt(abar) ~ 5e-4) and wrong at small t
+    from bkediff_minimal.conwip.diagnostics import mode_errors
+    from bkediff_minimal.conwip.forecasters import forecast_noise
+    from bkediff_minimal.diffusion import NoiseSchedule
+
+    cfg = _cfg()
+    noise, schedule = forecast_noise(cfg), NoiseSchedule(cfg.diffusion_steps)
+    fut = torch.randn(256, 16, 6, generator=torch.Generator().manual_seed(123))  # not the noise seed
+    past = torch.zeros(256, 8, 6)
+    err = mode_errors(lambda x, t, c: x, past, fut, noise, schedule, steps=(0, 99))
+    assert err.shape == (2, 16)
+    assert err[1].max() < 1e-3
+    assert err[0].min() > 0.9  # at t = 0 the input is almost all data: error (var x0 + lambda) / lambda

@@ -135,3 +135,13 @@ def test_bad_arguments_raise():
         simulate_line(LineConfig(), 10, 0, dispatch=lambda t, q: (2, 1))
     with pytest.raises(ValueError, match="service_rates"):
         mva_closed_serial([1.0, -1.0], 3)
+
+
+def test_littles_law_helper_agrees_with_itself_and_the_cap():
+    from bkediff_minimal.conwip.queueing import littles_law
+
+    tr = simulate_line(LineConfig(warmup_steps=300), n_steps=10_000, seed=4)
+    ll = littles_law(tr)
+    assert ll["L"].shape == ll["W"].shape == (7,)
+    np.testing.assert_allclose(ll["L"], ll["lambda_W"], rtol=0.06, atol=0.05)
+    assert ll["L"][0] == pytest.approx(ll["L"][1:].sum())  # the line's WIP is the sum of the stations'
