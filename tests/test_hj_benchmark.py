@@ -47,3 +47,11 @@ def test_metrics_from_records(tmp_path):
     assert m["rejected"] == {"LSTM+CONWIP.p_at_1": 3.0}
     assert m["InfDiff+HJ"]["starve"] == 0.9 and m["LSTM+CONWIP"]["starve"] == 0.7
     assert m["sources"]["M10"] is None and m["sources"]["M6"] == "book"
+
+
+def test_metrics_from_records_reads_the_detector_chapter_format(tmp_path):
+    # the bottleneck chapter records P@1 per detector; the residual detector is the InfDiff pipeline's
+    (tmp_path / "M6.json").write_text(json.dumps({"value": {"residual": 0.9, "mean_queue": 1.0, "random": 0.12}}))
+    (tmp_path / "M10.json").write_text(json.dumps({"value": {"lstm_error": 0.2, "random": 0.12}}))
+    m = metrics_from_records(tmp_path)
+    assert m["InfDiff+HJ"]["p_at_1"] == 0.9 and m["LSTM+CONWIP"]["p_at_1"] == 0.2

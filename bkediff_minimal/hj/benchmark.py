@@ -92,7 +92,8 @@ def metrics_from_records(folder: Path) -> dict:
         lstm["starve"] = _pick(v5, ("lstm",), prefer="recall")
     else:
         inf["starve"] = _pick(v5, ())
-    inf["p_at_1"] = _pick(val("M6"), ("p_at_1", "p@1", "precision"))
+    # M6's record holds P@1 per detector; the InfDiff pipeline's detector is the residual one
+    inf["p_at_1"] = _pick(val("M6"), ("residual", "p_at_1", "p@1", "precision"))
     lstm["p_at_1"] = _pick(val("M10"), ("lstm", "p_at_1", "p@1", "precision"))
     sources = {cid: (r or {}).get("profile") for cid, r in recs.items()}
     rejected = {}
