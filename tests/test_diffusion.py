@@ -12,13 +12,6 @@ from bkediff_minimal.kernels import matern_gram, time_grid
 from bkediff_minimal.noise import ColoredNoise, WhiteNoise
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One intra-op thread: on a shared 2-core machine two threads oversubscribe and run ~10-100x slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 

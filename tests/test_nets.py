@@ -5,13 +5,6 @@ import torch
 from bkediff_minimal.nets import ConditionalResidualBlock1D, ConditionalUnet1D, LSTMForecaster, count_parameters
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One intra-op thread: on a shared 2-core machine two threads oversubscribe and run ~10-100x slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 

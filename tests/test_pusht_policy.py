@@ -15,14 +15,6 @@ from bkediff_minimal.pusht.train import (PolicyTrainConfig, cosine_with_warmup, 
                                          split_episodes, train_policy)
 from bkediff_minimal.diffusion import q_sample
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny networks: one thread is faster than two fighting over shared cores (restored afterwards)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 TINY = dict(down_dims=(8, 16), diffusion_step_embed_dim=8, sampler="ddim", num_inference_steps=3)
 

@@ -9,14 +9,6 @@ from bkediff_minimal.nets import ConditionalUnet1D
 from bkediff_minimal.noise import ColoredNoise
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_sinusoid_curves():
     x = toy.sinusoid_curves(50, 16, 2, seed=1)
     assert x.shape == (50, 16, 2) and x.abs().max() <= 1.0
