@@ -8,6 +8,10 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.bkediff-installed
 PROFILE ?= book
 export BKEDIFF_PROGRESS ?= 0
+# numpy's OpenBLAS with 2 threads on 2 cores collapses as soon as anything else runs (a 1025 x 1025 eigh: 0.18 s
+# on one thread, 9.7 s on two with one core busy); the book's matrices are small, so one thread is the fast choice.
+# (torch sets its own threads.)
+export OPENBLAS_NUM_THREADS ?= 1
 
 .PHONY: book test unit notebooks strict-book benchmarks clean
 

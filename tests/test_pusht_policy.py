@@ -102,12 +102,13 @@ def test_normalizer_round_trip_and_limits():
 
 
 # ------------------------------------------------------------------------------------------ training
-@pytest.mark.parametrize("arm", ["white-mse", "colored-cm"])
+@pytest.mark.parametrize("arm", ["white-mse", "colored-cm", "colored-cm-xi"])
 def test_training_steps_decrease_loss_on_a_repeated_batch(arm):
     torch.manual_seed(0)
     d = synthetic_demos()
     a = parse_arm(arm)
-    policy = DiffusionPolicy(PolicySpec(noise=a["noise"], **TINY)).fit_normalizers(d["states"], d["actions"])
+    spec = PolicySpec(noise=a["noise"], prediction=a["prediction"], **TINY)
+    policy = DiffusionPolicy(spec).fit_normalizers(d["states"], d["actions"])
     ds = PushTWindowDataset(d["states"], d["actions"], d["episode_ends"])
     obs, act = ds.normalized(policy.obs_normalizer, policy.action_normalizer)
     g = torch.Generator().manual_seed(0)
@@ -133,7 +134,7 @@ def test_schedule_and_ema_decay_closed_forms():
 
 
 def test_parse_arm_and_config_validation():
-    assert parse_arm("colored-mixed0.25") == dict(noise="colored", loss="mixed", alpha=0.25)
+    assert parse_arm("colored-mixed0.25") == dict(noise="colored", loss="mixed", alpha=0.25, prediction="eta")
     assert parse_arm("white-mse")["alpha"] == 0.0 and parse_arm("colored-cm")["alpha"] == 1.0
     for bad in ("red-mse", "colored-cm0.5", "colored-mixed1.5", "colored"):
         with pytest.raises(ValueError, match="arm"):
@@ -261,3 +262,57 @@ def test_train_cached_runs_once_and_returns_a_loadable_policy():
     assert DiffusionPolicy.load(r2["policy_path"]).spec.down_dims == (8, 16)
     d2 = dict(d, actions=d["actions"] + 1)  # other data, other key
     assert train_cached(cfg, data=d2, show_progress=False)["_meta"]["key"] != r1["_meta"]["key"]
+
+
+# --------------------------------------------------------------------- xi parameterization (eta_hat = L xi_hat)
+def test_xi_parameterization_cm_loss_is_mse_on_xi_and_survives_save_load(tmp_path):
+    from bkediff_minimal.losses import cameron_martin_loss, mse_loss
+
+    policy, d = _fitted_policy(noise="colored", prediction="xi")
+    assert parse_arm("colored-cm-xi")["prediction"] == "xi" and parse_arm("colored-cm")["prediction"] == "eta"
+    assert tiny_cfg(arm="colored-cm-xi").policy_spec().prediction == "xi"
+    # the policy's predicted noise is L times the network's output
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(4, 16, 2, generator=g)
+    t = torch.randint(0, 100, (4,), generator=g)
+    obs = torch.randn(4, 2, 5, generator=g)
+    out = policy.model(x, t, policy.condition(obs))
+    eta_hat = policy.eps(x, t, obs)
+    torch.testing.assert_close(eta_hat, policy.noise.L @ out)
+    # whitening identity: CM(L xi_hat, L xi) == MSE(xi_hat, xi) (independent: no triangular solve on the right)
+    xi = torch.randn(4, 16, 2, generator=g)
+    torch.testing.assert_close(cameron_martin_loss(eta_hat, policy.noise.color(xi), policy.noise),
+                               mse_loss(out, xi), rtol=1e-4, atol=1e-5)
+    # save / load keeps the parameterization, and the loaded policy samples the same chunks
+    loaded = DiffusionPolicy.load(policy.save(tmp_path / "xi.pt"))
+    assert loaded.spec.prediction == "xi"
+    o = d["states"][10:12]
+    np.testing.assert_array_equal(policy.predict_action(o, generator=torch.Generator().manual_seed(3)),
+                                  loaded.predict_action(o, generator=torch.Generator().manual_seed(3)))
+    eta_pol, _ = _fitted_policy(noise="colored")  # same weights (same seed), literal parameterization
+    with pytest.raises(ValueError, match="prediction"):
+        eta_pol.load_weights(tmp_path / "xi.pt")
+    with pytest.raises(ValueError, match="prediction"):
+        PolicySpec(prediction="x0")
+    with pytest.raises(ValueError, match="arm"):
+        parse_arm("colored-cm-x")
+
+
+def test_per_mode_error_sums_to_the_validation_mse():
+    from bkediff_minimal.pusht.train import per_mode_error
+
+    d = synthetic_demos()
+    cfg = tiny_cfg(arm="colored-cm-xi", steps=1)
+    policy, _ = _fitted_policy(noise="colored", prediction="xi")
+    policy.fit_normalizers(d["states"], d["actions"])
+    r = per_mode_error(policy, cfg, data=d)
+    assert len(r["lam"]) == 16 and r["lam"][0] == max(r["lam"])
+    # Parseval: the per-mode errors add up to the plain MSE computed directly (second method)
+    from bkediff_minimal.pusht.train import split_episodes, validation_draw
+    _, ve = split_episodes(len(d["episode_ends"]), cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
+    vds = PushTWindowDataset(d["states"], d["actions"], d["episode_ends"], ve)
+    obs, x0, t, eta = validation_draw(cfg, policy, vds)
+    xt, _ = q_sample(x0, t, policy.noise, policy.schedule, eta=eta)
+    with torch.no_grad():
+        direct = float(((policy.eps(xt, t, obs) - eta) ** 2).mean())
+    assert r["mse"] == pytest.approx(direct, rel=1e-4)

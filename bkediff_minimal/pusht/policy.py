@@ -47,6 +47,7 @@ ACTION_LOW, ACTION_HIGH = 0.0, 512.0  # the workspace (PushT's action space)
 
 NOISE_KINDS = ("white", "colored")
 SAMPLERS = ("ddpm", "ddim")
+PREDICTIONS = ("eta", "xi")  # what the network outputs: the (colored) noise itself, or its white draw
 
 
 # ------------------------------------------------------------------------------------------ normalizer
@@ -198,6 +199,12 @@ class PolicySpec:
     num_train_timesteps : the squaredcos_cap_v2 schedule length (100, as DP).
     sampler : 'ddpm' (all training steps) or 'ddim' with `num_inference_steps` (deterministic, eta = 0).
     clip_sample : x0_hat is clipped to [-clip_sample, clip_sample] in every reverse step (DP: 1.0).
+    prediction : 'eta' (default, the paper's literal parameterization: the network outputs the noise eta_hat) or
+        'xi' (the network outputs a white xi_hat and eta_hat = L xi_hat, a fixed linear output layer). By the
+        whitening identity ||L^{-1}(eta_hat - eta)||^2 = ||xi_hat - xi||^2 (eta = L xi), the Cameron-Martin loss
+        of the 'xi' parameterization is the plain MSE on xi: the same minimiser, but the output-space Hessian is
+        the identity instead of C^{-1} (condition number 1 instead of lambda_max / lambda_min ~ 1,700 for
+        t_p = 16, l = 0.3). With white noise both are the same model.
     """
 
     obs_horizon: int = 2
@@ -214,12 +221,15 @@ class PolicySpec:
     sampler: str = "ddpm"
     num_inference_steps: int = 100
     clip_sample: float = 1.0
+    prediction: str = "eta"
     meta: dict = field(default_factory=dict)  # free plain data (e.g. the training config)
 
     def __post_init__(self):
         object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
         if self.noise not in NOISE_KINDS:
             raise ValueError(f"noise must be one of {NOISE_KINDS}, got {self.noise!r}")
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
         if self.sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
@@ -296,8 +306,12 @@ class DiffusionPolicy(nn.Module):
         return obs_norm.reshape(obs_norm.shape[0], -1)
 
     def eps(self, x: torch.Tensor, t: torch.Tensor, obs_norm: torch.Tensor) -> torch.Tensor:
-        """Predicted noise for noisy normalized chunks x (B, pred_horizon, 2) at steps t (B,)."""
-        return self.model(x, t, self.condition(obs_norm))
+        """Predicted noise eta_hat for noisy normalized chunks x (B, pred_horizon, 2) at steps t (B,)."""
+        return self.noise_from_output(self.model(x, t, self.condition(obs_norm)))
+
+    def noise_from_output(self, out: torch.Tensor) -> torch.Tensor:
+        """eta_hat from the network's output: itself ('eta') or L xi_hat ('xi', see `PolicySpec.prediction`)."""
+        return self.noise.color(out) if self.spec.prediction == "xi" else out
 
     def _obs_batch(self, obs_history) -> tuple[torch.Tensor, bool]:
         obs = torch.as_tensor(np.asarray(obs_history, dtype=np.float32))
@@ -428,7 +442,7 @@ class DiffusionPolicy(nn.Module):
 
     def extra_repr(self) -> str:
         s = self.spec
-        return (f"noise={s.noise}, down_dims={s.down_dims}, horizons=({s.obs_horizon}, {s.pred_horizon}, "
+        return (f"noise={s.noise}, prediction={s.prediction}, down_dims={s.down_dims}, horizons=({s.obs_horizon}, {s.pred_horizon}, "
                 f"{s.action_horizon}), sampler={s.sampler}({s.num_inference_steps})")
 
 

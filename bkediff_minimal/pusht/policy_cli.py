@@ -18,7 +18,9 @@ from pathlib import Path
 
 def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--arm", default="white-mse",
-                   help="<noise>-<loss>: white-mse, colored-mse, colored-cm, colored-mixed0.25, ... (default white-mse)")
+                   help="<noise>-<loss>[-xi]: white-mse, colored-mse, colored-cm, colored-mixed0.25, ...; "
+                        "'-xi' (e.g. colored-cm-xi): the network predicts white xi, eta_hat = L xi_hat "
+                        "(default white-mse)")
     p.add_argument("--profile", default=None, choices=("ci", "book", "full", "paper"),
                    help="size of the run (default: BKEDIFF_PROFILE, else book)")
     p.add_argument("--out", default="policy.pt", help="where to write the trained policy (default policy.pt)")

@@ -4,7 +4,9 @@ An *arm* names the forward noise and the loss, ``<noise>-<loss>``: noise in {whi
 l = 0.3, sigma^2 = 1 over the 16-step chunk, substitution I), loss in {mse, cm, mixed} (substitution II; ``mixed``
 uses the config's `alpha`, or ``mixed0.25`` names it), e.g. ``white-mse`` (standard DDPM, the baseline),
 ``colored-cm`` (the paper's method), ``colored-mse``, ``colored-mixed0.5``. The reverse sampler always draws the
-arm's forward noise (substitution III). With white noise the CM loss equals the MSE.
+arm's forward noise (substitution III). With white noise the CM loss equals the MSE. A ``-xi`` suffix
+(``colored-cm-xi``) makes the network predict the white draw xi, eta_hat = L xi_hat (`PolicySpec.prediction`):
+the CM loss is then the MSE on xi, with the same minimiser and a well-conditioned output space.
 
 Recipe (Diffusion Policy's state notebook / low-dim workspace, Chi et al. 2023): epsilon prediction, uniform step
 t in [0, 100), AdamW (betas 0.95, 0.999, weight decay 1e-6, lr 1e-4), cosine learning-rate schedule with linear
@@ -42,24 +44,29 @@ from ..experiments.progress import progress
 from ..losses import loss_by_name, mse_loss
 from .policy import DiffusionPolicy, PolicySpec, PushTWindowDataset
 
-ARM_RE = re.compile(r"^(white|colored)-(mse|cm|mixed)([0-9]*\.?[0-9]+)?$")
+ARM_RE = re.compile(r"^(white|colored)-(mse|cm|mixed)([0-9]*\.?[0-9]+)?(-xi)?$")
 STANDARD_ARMS = ("white-mse", "colored-mse", "colored-cm", "colored-mixed0.25", "colored-mixed0.5",
                  "colored-mixed0.75")
 
 
 def parse_arm(arm: str, alpha: float = 0.5) -> dict:
-    """``'colored-mixed0.25'`` -> ``{'noise': 'colored', 'loss': 'mixed', 'alpha': 0.25}`` (see module docstring)."""
+    """``'colored-mixed0.25'`` -> ``{'noise': 'colored', 'loss': 'mixed', 'alpha': 0.25, 'prediction': 'eta'}``.
+
+    A ``-xi`` suffix (``colored-cm-xi``) selects the white-output parameterization eta_hat = L xi_hat
+    (`PolicySpec.prediction`); without it the network predicts eta directly (the paper's literal method)."""
     m = ARM_RE.match(str(arm).strip())
     if not m:
         raise ValueError(f"arm={arm!r} is not '<noise>-<loss>' with noise in {{white, colored}} and loss in "
-                         "{mse, cm, mixed, mixed<alpha>}, e.g. 'white-mse', 'colored-cm', 'colored-mixed0.25'")
-    noise, loss, a = m.groups()
+                         "{mse, cm, mixed, mixed<alpha>}, optionally '-xi', e.g. 'white-mse', 'colored-cm', "
+                         "'colored-mixed0.25', 'colored-cm-xi'")
+    noise, loss, a, xi = m.groups()
     if a is not None and loss != "mixed":
         raise ValueError(f"arm={arm!r}: only the mixed loss takes an alpha suffix")
     alpha = float(a) if a is not None else float(alpha)
     if loss == "mixed" and not 0.0 <= alpha <= 1.0:
         raise ValueError(f"arm={arm!r}: alpha must lie in [0, 1], got {alpha}")
-    return dict(noise=noise, loss=loss, alpha=alpha if loss == "mixed" else {"mse": 0.0, "cm": 1.0}[loss])
+    return dict(noise=noise, loss=loss, alpha=alpha if loss == "mixed" else {"mse": 0.0, "cm": 1.0}[loss],
+                prediction="xi" if xi else "eta")
 
 
 @dataclass(frozen=True)
@@ -133,7 +140,7 @@ class PolicyTrainConfig(ExperimentConfig):
                           length_scale=self.length_scale, variance=self.variance, down_dims=self.down_dims,
                           diffusion_step_embed_dim=self.diffusion_step_embed_dim, kernel_size=self.kernel_size,
                           num_train_timesteps=self.num_train_timesteps, sampler=self.sampler,
-                          num_inference_steps=self.num_inference_steps,
+                          num_inference_steps=self.num_inference_steps, prediction=self.arm_spec["prediction"],
                           meta={"train_config": json.loads(self.to_json())})
 
 
@@ -214,11 +221,64 @@ def _validate(model, policy, val, loss_fn) -> tuple[float, float]:
     for i in range(0, len(x0), 512):
         sl = slice(i, i + 512)
         xt, _ = q_sample(x0[sl], t[sl], policy.noise, policy.schedule, eta=eta[sl])
-        eh = model(xt, t[sl], policy.condition(obs[sl]))
+        eh = policy.noise_from_output(model(xt, t[sl], policy.condition(obs[sl])))
         out_loss += float(loss_fn(eh, eta[sl])) * len(eh)
         out_mse += float(mse_loss(eh, eta[sl])) * len(eh)
         n += len(eh)
     return out_loss / n, out_mse / n
+
+
+def validation_draw(cfg: PolicyTrainConfig, policy: DiffusionPolicy, val_ds: PushTWindowDataset):
+    """The fixed validation draw (obs, x0, t, eta): the same windows, steps and white xi for every arm (eta = L xi
+    for the arm's noise), normalized with `policy`'s normalizers."""
+    gv = torch.Generator().manual_seed(10_007 + cfg.split_seed)
+    vo, va = val_ds.normalized(policy.obs_normalizer, policy.action_normalizer)
+    pick = torch.randperm(len(val_ds), generator=gv)[: cfg.n_val_windows]
+    vt = torch.randint(0, cfg.num_train_timesteps, (len(pick),), generator=gv)
+    vxi = torch.randn((len(pick), cfg.pred_horizon, 2), generator=gv)
+    return vo[pick], va[pick], vt, policy.noise.color(vxi)
+
+
+@torch.no_grad()
+def per_mode_error(policy: DiffusionPolicy, cfg: PolicyTrainConfig, data: dict | None = None,
+                   length_scale: float | None = None) -> dict:
+    """Noise-prediction error of `policy` on the fixed validation draw, per eigenmode of the Matérn Gram K.
+
+    The error e = eta_hat - eta (B, t_p, 2) is projected on the eigenvectors u_k of K (the colored noise's
+    covariance, l = `length_scale` or the config's; used for white arms too, so every arm is measured in one
+    basis), c_k = <u_k, e>. Returned per mode k (largest eigenvalue first): 'lambda' and 'mode_mse' = E c_k^2
+    (mean over windows and channels), and 'rel' = mode_mse / var_k, var_k = E <u_k, eta>^2 the target's variance
+    in that mode (lambda_k for colored, 1 for white noise): 1 is what predicting zero gives. Also 'mse' (the
+    plain MSE = sum_k mode_mse / t_p) and summaries 'rel_top3' / 'rel_rest' (mean of rel over the 3 largest /
+    the other modes) and 'mse_top3_share' (fraction of the MSE in the top 3 modes).
+    """
+    from ..kernels import matern_gram, time_grid
+
+    data = load_demonstrations(cfg.dataset) if data is None else data
+    ends = np.asarray(data["episode_ends"])
+    _, val_eps = split_episodes(len(ends), cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
+    val_ds = PushTWindowDataset(data["states"], data["actions"], ends, val_eps, obs_horizon=cfg.obs_horizon,
+                                pred_horizon=cfg.pred_horizon, action_horizon=cfg.action_horizon)
+    obs, x0, t, eta = validation_draw(cfg, policy, val_ds)
+    policy.eval()
+    errs = []
+    for i in range(0, len(x0), 512):
+        sl = slice(i, i + 512)
+        xt, _ = q_sample(x0[sl], t[sl], policy.noise, policy.schedule, eta=eta[sl])
+        errs.append(policy.eps(xt, t[sl], obs[sl]) - eta[sl])
+    e = torch.cat(errs).double()
+    K = matern_gram(time_grid(cfg.pred_horizon), nu=policy.spec.nu,
+                    length_scale=cfg.length_scale if length_scale is None else length_scale, variance=cfg.variance)
+    lam, U = np.linalg.eigh(K)
+    order = np.argsort(lam)[::-1]
+    lam, U = lam[order], torch.as_tensor(U[:, order])
+    mode_mse = (torch.einsum("tk,btc->bkc", U, e) ** 2).mean((0, 2)).numpy()
+    var = (torch.einsum("tk,btc->bkc", U, eta.double()) ** 2).mean((0, 2)).numpy()
+    var_model = lam if policy.spec.noise == "colored" else np.ones_like(lam)  # population variance per mode
+    rel = mode_mse / var_model
+    return dict(lam=lam.tolist(), mode_mse=mode_mse.tolist(), rel=rel.tolist(), target_var=var.tolist(),
+                mse=float(mode_mse.sum() / cfg.pred_horizon), rel_top3=float(rel[:3].mean()),
+                rel_rest=float(rel[3:].mean()), mse_top3_share=float(mode_mse[:3].sum() / mode_mse.sum()))
 
 
 HISTORY_KEYS = ("epoch", "step", "train_loss", "val_loss", "val_mse", "ema_val_loss", "ema_val_mse", "lr", "wall_s")
@@ -252,13 +312,8 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     obs_n, act_n = train_ds.normalized(policy.obs_normalizer, policy.action_normalizer)
     loss_fn = loss_by_name(arm["loss"], policy.noise, arm["alpha"] if arm["loss"] == "mixed" else None)
 
-    # fixed validation draw: the same windows, steps and white xi for every arm (eta = L xi for the arm's noise)
-    gv = torch.Generator().manual_seed(10_007 + cfg.split_seed)
-    vo, va = val_ds.normalized(policy.obs_normalizer, policy.action_normalizer)
-    pick = torch.randperm(len(val_ds), generator=gv)[: cfg.n_val_windows]
-    vt = torch.randint(0, cfg.num_train_timesteps, (len(pick),), generator=gv)
-    vxi = torch.randn((len(pick), cfg.pred_horizon, 2), generator=gv)
-    val = (vo[pick], va[pick], vt, policy.noise.color(vxi))
+    val = validation_draw(cfg, policy, val_ds)
+    pick = val[0]
 
     model = policy.model
     ema = copy.deepcopy(model).requires_grad_(False)
@@ -313,7 +368,7 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
         x0, cond = act_n[idx], obs_n[idx]
         t = torch.randint(0, cfg.num_train_timesteps, (len(idx),), generator=gen)
         xt, eta = q_sample(x0, t, policy.noise, policy.schedule, generator=gen)
-        loss = loss_fn(model(xt, t, policy.condition(cond)), eta)
+        loss = loss_fn(policy.noise_from_output(model(xt, t, policy.condition(cond))), eta)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
