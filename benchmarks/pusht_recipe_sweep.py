@@ -113,14 +113,14 @@ def run_one(name: str, out: Path, episodes: int, inference_steps: int, seed: int
 
 
 def table(out: Path) -> str:
-    rows = ["| run | arm | down_dims | lr | samples | MFLOP/sample | train PFLOP | wall s | samples/s | val_mse | "
+    rows = ["| run | arm | down_dims | lr | samples | MFLOP/sample | train TFLOP | wall s | samples/s | val_mse | "
             "ema_val_mse | rel err top3 | rel err rest | score | success |", "|" + "---|" * 15]
     for p in sorted(out.glob("*.json")):
         r = json.loads(p.read_text())
         c, h, m = r["config"], r["history"], r["modes"]
         ev = next((v for k, v in sorted(r.items()) if k.startswith("eval_")), None)
         rows.append(f"| {r['name']} | {c['arm']} | {'-'.join(map(str, c['down_dims']))} | {c['lr']:g} | "
-                    f"{r['samples']} | {r['flops_per_sample'] / 1e6:.1f} | {r['train_flops'] / 1e15:.2f} | "
+                    f"{r['samples']} | {r['flops_per_sample'] / 1e6:.1f} | {r['train_flops'] / 1e12:.1f} | "
                     f"{r['train_wall_s']:.0f} | {r['samples_per_s']:.0f} | {h['val_mse'][-1]:.4f} | "
                     f"{h['ema_val_mse'][-1]:.4f} | {m['rel_top3']:.3f} | {m['rel_rest']:.3f} | "
                     + (f"{ev['mean_score']:.3f} | {ev['success_rate']:.2f} ({ev['n_episodes']}) |" if ev else "- | - |"))
