@@ -10,7 +10,8 @@ checkpoint resumes an interrupted run), then measured:
   with `--inference-steps`, 300 env steps).
 
 One JSON per run (``<out>/<name>.json``): config, samples seen, wall time, samples/s, FLOPs per sample and total
-(``torch.utils.flop_counter``: matmuls and convolutions, forward + backward), history, per-mode error, evaluation.
+(``torch.utils.flop_counter``: matmuls and convolutions, forward + backward), history, per-mode error, evaluation
+(one entry per (sampler steps, episodes)); seeds other than 0 (``--seeds 0,1``) get ``<name>-s<seed>``.
 A run whose JSON already has the requested evaluation is skipped, so rerunning the same command resumes the sweep.
 
 Groups (``--runs``): ``cond`` = the conditioning question (white-mse, colored-mse, colored-cm, colored-cm-xi at the
@@ -52,11 +53,13 @@ RUNS = {  # name: PolicyTrainConfig overrides of the book profile
     "colored-cm-xi-lr1e-3": dict(arm="colored-cm-xi", **BOOK, steps=STEPS, lr=1e-3),
     # score against compute: 3x the samples
     "long-w32-lr1e-3": dict(arm="white-mse", **BOOK, steps=3 * STEPS, lr=1e-3),
+    "long-colored-cm-xi-lr1e-3": dict(arm="colored-cm-xi", **BOOK, steps=3 * STEPS, lr=1e-3),
+    "long6-w32-lr1e-3": dict(arm="white-mse", **BOOK, steps=6 * STEPS, lr=1e-3),  # 1.2M samples
 }
 GROUPS = {
     "cond": ["white-mse", "colored-mse", "colored-cm", "colored-cm-xi"],
     "sweep": ["w32-lr1e-3", "w16-lr1e-4", "w16-lr1e-3", "colored-cm-lr1e-3", "colored-cm-xi-lr1e-3"],
-    "long": ["long-w32-lr1e-3"],
+    "long": ["long-w32-lr1e-3", "long-colored-cm-xi-lr1e-3", "long6-w32-lr1e-3"],
 }
 
 
@@ -77,18 +80,19 @@ def run_one(name: str, out: Path, episodes: int, inference_steps: int, seed: int
     from bkediff_minimal.pusht.policy import DiffusionPolicy, policy_factory
     from bkediff_minimal.pusht.train import PolicyTrainConfig, load_demonstrations, per_mode_error, train_policy
 
-    path = out / f"{name}.json"
+    tag = name if seed == 0 else f"{name}-s{seed}"  # one JSON and one run folder per (run, seed)
+    path = out / f"{tag}.json"
     rec = json.loads(path.read_text()) if path.exists() else {}
     cfg = PolicyTrainConfig.for_profile("book", seed=seed, **RUNS[name])
     if rec.get("config") != json.loads(cfg.to_json()):
         rec = {}
     data = load_demonstrations(cfg.dataset)
     if "history" not in rec:
-        r = train_policy(cfg, out / name, data=data, show_progress=False, log=lambda s: print(s, flush=True))
+        r = train_policy(cfg, out / tag, data=data, show_progress=False, log=lambda s: print(s, flush=True))
         n_params = sum(p.numel() for p in r.policy.model.parameters())
         fps = flops_per_sample(DiffusionPolicy(cfg.policy_spec()))
         samples = r.step * cfg.batch_size
-        rec = dict(name=name, config=json.loads(cfg.to_json()), params=n_params, steps=r.step, samples=samples,
+        rec = dict(name=tag, config=json.loads(cfg.to_json()), params=n_params, steps=r.step, samples=samples,
                    train_wall_s=r.wall_s, samples_per_s=samples / r.wall_s, flops_per_sample=fps,
                    train_flops=fps * samples, history=r.history, policy=str(r.policy_path),
                    modes=per_mode_error(r.policy, cfg, data), torch_threads=torch.get_num_threads(),
@@ -118,12 +122,14 @@ def table(out: Path) -> str:
     for p in sorted(out.glob("*.json")):
         r = json.loads(p.read_text())
         c, h, m = r["config"], r["history"], r["modes"]
-        ev = next((v for k, v in sorted(r.items()) if k.startswith("eval_")), None)
+        evs = [v for k, v in r.items() if k.startswith("eval_")]
+        ev = max(evs, key=lambda v: v["n_episodes"]) if evs else None  # the largest evaluation
         rows.append(f"| {r['name']} | {c['arm']} | {'-'.join(map(str, c['down_dims']))} | {c['lr']:g} | "
                     f"{r['samples']} | {r['flops_per_sample'] / 1e6:.1f} | {r['train_flops'] / 1e12:.1f} | "
                     f"{r['train_wall_s']:.0f} | {r['samples_per_s']:.0f} | {h['val_mse'][-1]:.4f} | "
                     f"{h['ema_val_mse'][-1]:.4f} | {m['rel_top3']:.3f} | {m['rel_rest']:.3f} | "
-                    + (f"{ev['mean_score']:.3f} | {ev['success_rate']:.2f} ({ev['n_episodes']}) |" if ev else "- | - |"))
+                    + (f"{ev['mean_score']:.3f} | {ev['success_rate']:.2f} ({ev['n_episodes']}) |"
+                       if ev else "- | - |"))
     return "\n".join(rows)
 
 
@@ -135,6 +141,7 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=20, help="evaluation episodes per run (0 = none)")
     ap.add_argument("--inference-steps", type=int, default=10, help="DDIM steps for the evaluation")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seeds", default="0", help="comma list of training seeds (default 0)")
     ap.add_argument("--table", action="store_true", help="only print the table of finished runs")
     a = ap.parse_args(argv)
     out = Path(a.out)
@@ -152,8 +159,9 @@ def main(argv=None) -> int:
             names.append(tok)
         else:
             raise SystemExit(f"--runs: unknown run or group {tok!r}; groups {sorted(GROUPS)}, runs {list(RUNS)}")
-    for n in names:
-        run_one(n, out, a.episodes, a.inference_steps)
+    for seed in [int(x) for x in a.seeds.split(",")]:
+        for n in names:
+            run_one(n, out, a.episodes, a.inference_steps, seed=seed)
     print(table(out))
     return 0
 

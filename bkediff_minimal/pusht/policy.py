@@ -442,7 +442,8 @@ class DiffusionPolicy(nn.Module):
 
     def extra_repr(self) -> str:
         s = self.spec
-        return (f"noise={s.noise}, prediction={s.prediction}, down_dims={s.down_dims}, horizons=({s.obs_horizon}, {s.pred_horizon}, "
+        return (f"noise={s.noise}, prediction={s.prediction}, down_dims={s.down_dims}, "
+                f"horizons=({s.obs_horizon}, {s.pred_horizon}, "
                 f"{s.action_horizon}), sampler={s.sampler}({s.num_inference_steps})")
 
 
