@@ -197,7 +197,9 @@ class PolicySpec:
         `length_scale` and `variance`; the reverse sampler uses the same noise).
     down_dims, diffusion_step_embed_dim, kernel_size : the ConditionalUnet1D.
     num_train_timesteps : the squaredcos_cap_v2 schedule length (100, as DP).
-    sampler : 'ddpm' (all training steps) or 'ddim' with `num_inference_steps` (deterministic, eta = 0).
+    sampler : 'ddpm' (all training steps) or 'ddim' with `num_inference_steps` and `ddim_eta` (0: deterministic,
+        the reverse noise enters only through x_T; 1: DDPM's posterior variance on the strided steps, a stochastic
+        sampler that draws the arm's reverse noise at every step, substitution III at a tenth of DDPM's cost).
     clip_sample : x0_hat is clipped to [-clip_sample, clip_sample] in every reverse step (DP: 1.0).
     prediction : 'eta' (default, the paper's literal parameterization: the network outputs the noise eta_hat) or
         'xi' (the network outputs a white xi_hat and eta_hat = L xi_hat, a fixed linear output layer). By the
@@ -220,6 +222,7 @@ class PolicySpec:
     num_train_timesteps: int = 100
     sampler: str = "ddpm"
     num_inference_steps: int = 100
+    ddim_eta: float = 0.0
     clip_sample: float = 1.0
     prediction: str = "eta"
     meta: dict = field(default_factory=dict)  # free plain data (e.g. the training config)
@@ -235,6 +238,8 @@ class PolicySpec:
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
             raise ValueError(f"num_inference_steps must lie in [1, num_train_timesteps={self.num_train_timesteps}], "
                              f"got {self.num_inference_steps}")
+        if not 0.0 <= self.ddim_eta <= 1.0:
+            raise ValueError(f"ddim_eta must lie in [0, 1], got {self.ddim_eta!r}")
         if not 1 <= self.obs_horizon <= self.pred_horizon:
             raise ValueError(f"obs_horizon must lie in [1, pred_horizon={self.pred_horizon}], got {self.obs_horizon}")
         if not 1 <= self.action_horizon <= self.pred_horizon - self.obs_horizon + 1:
@@ -352,7 +357,7 @@ class DiffusionPolicy(nn.Module):
                                   clip_sample=self.spec.clip_sample, return_chain=return_chain)
             else:  # DDIM (also when a DDPM policy is asked for fewer steps)
                 out = ddim_sample(model, shape, self.noise, self.schedule, cond=obs_n, generator=generator,
-                                  num_inference_steps=n_inf, clip_sample=self.spec.clip_sample,
+                                  num_inference_steps=n_inf, eta=self.spec.ddim_eta, clip_sample=self.spec.clip_sample,
                                   return_chain=return_chain)
         finally:
             self.train(was_training)
@@ -419,9 +424,7 @@ class DiffusionPolicy(nn.Module):
     @classmethod
     def load(cls, path: str | os.PathLike) -> "DiffusionPolicy":
         """Rebuild a saved policy: spec from the file, then weights through the safe `load_state_dict`."""
-        policy = cls(cls.read_spec(path))
-        load_state_dict(policy, path)
-        return policy.eval()
+        return cls(cls.read_spec(path)).load_weights(path).eval()
 
     def load_weights(self, path: str | os.PathLike) -> "DiffusionPolicy":
         """Load a policy file into this (already built) policy.
@@ -431,11 +434,13 @@ class DiffusionPolicy(nn.Module):
         """
         other = self.read_spec(path)
         mine, theirs = self.spec.to_dict(), other.to_dict()
-        diff = [k for k in mine if k not in ("meta", "sampler", "num_inference_steps") and mine[k] != theirs[k]]
+        diff = [k for k in mine if k not in ("meta", "sampler", "num_inference_steps", "ddim_eta")
+                and mine[k] != theirs[k]]
         if diff:
             raise ValueError(f"policy file {path} was written for another spec: "
                              + ", ".join(f"{k}: file {theirs[k]!r} vs this {mine[k]!r}" for k in diff))
-        self.spec_json = _encode_json(theirs)  # the stored bytes may differ in length (meta)
+        # the stored bytes may differ in length (meta, fields added since): take the file's own
+        self.spec_json = torch.load(path, map_location="cpu", weights_only=True)["spec_json"]
         load_state_dict(self, path)
         self.spec_json = _encode_json(mine)
         return self
@@ -447,20 +452,26 @@ class DiffusionPolicy(nn.Module):
                 f"{s.action_horizon}), sampler={s.sampler}({s.num_inference_steps})")
 
 
-def load_policy(path: str | os.PathLike, sampler: str | None = None,
-                num_inference_steps: int | None = None) -> DiffusionPolicy:
-    """`DiffusionPolicy.load` with the inference sampler optionally changed (DDIM defaults to 10 steps)."""
+def load_policy(path: str | os.PathLike, sampler: str | None = None, num_inference_steps: int | None = None,
+                ddim_eta: float | None = None, return_info: bool = False) -> DiffusionPolicy:
+    """`DiffusionPolicy.load` with the inference sampler optionally changed (DDIM defaults to 10 steps).
+
+    `ddim_eta` sets the DDIM stochasticity (0 deterministic, 1 DDPM's variance); `return_info` makes the policy
+    return ``(actions, info)`` with the inter-step drift (for diagnostics along rollouts)."""
     policy = DiffusionPolicy.load(path)
-    if sampler is not None or num_inference_steps is not None:
+    if sampler is not None or num_inference_steps is not None or ddim_eta is not None:
         sampler = policy.spec.sampler if sampler is None else sampler
         if num_inference_steps is None:
             num_inference_steps = policy.spec.num_train_timesteps if sampler == "ddpm" else 10
-        policy.spec = dataclasses.replace(policy.spec, sampler=sampler, num_inference_steps=int(num_inference_steps))
+        policy.spec = dataclasses.replace(policy.spec, sampler=sampler, num_inference_steps=int(num_inference_steps),
+                                          ddim_eta=policy.spec.ddim_eta if ddim_eta is None else float(ddim_eta))
+    policy.return_info = bool(return_info)
     return policy
 
 
-def policy_factory(path: str | os.PathLike, sampler: str | None = None, num_inference_steps: int | None = None):
+def policy_factory(path: str | os.PathLike, sampler: str | None = None, num_inference_steps: int | None = None,
+                   ddim_eta: float | None = None, return_info: bool = False):
     """A picklable zero-argument factory of the saved policy at `path` (for `pusht.evaluate.evaluate`)."""
     import functools
 
-    return functools.partial(load_policy, str(path), sampler, num_inference_steps)
+    return functools.partial(load_policy, str(path), sampler, num_inference_steps, ddim_eta, return_info)

@@ -105,3 +105,65 @@ COMMANDS = {
     "pusht-train": ("train a PushT diffusion policy arm (resumable)", _train_args, _train_run),
     "pusht-policy-eval": ("score a trained PushT diffusion policy on the evaluation seeds", _eval_args, _eval_run),
 }
+
+
+def _study_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", default=None, choices=("ci", "book", "full", "paper"),
+                   help="study size (default: BKEDIFF_PROFILE, else book); 'full' is the recorded study")
+    p.add_argument("--jobs", type=int, default=1, help="processes working through the plan side by side (1 thread "
+                                                       "each; default 1)")
+    p.add_argument("--root", default=None, help="work folder (default _artifacts/pusht_study/<profile>)")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop after this many minutes (checkpointed)")
+    p.add_argument("--status", action="store_true", help="print the state of every unit of the plan and exit")
+    p.add_argument("--record", action="store_true",
+                   help="write the finished units as the recorded result under results/pusht/ and exit")
+    p.add_argument("--no-record", action="store_true", help="do not record after the plan finishes")
+
+
+def _study_run(args: argparse.Namespace) -> int:
+    import subprocess
+    import sys
+
+    from ..experiments.config import current_profile
+    from .study import PushTStudyConfig, plan_status, run_plan, study_root
+
+    profile = args.profile or current_profile()
+    cfg = PushTStudyConfig.for_profile(profile)
+    root = Path(args.root) if args.root else study_root(profile)
+    if args.status:
+        for row in plan_status(cfg, root):
+            print(f"{row['unit']:24s} {row['state']:8s} {'' if row['step'] is None else 'step ' + str(row['step'])}")
+        return 0
+    if args.record:
+        from .study_report import record
+
+        print(record(cfg, root, profile))
+        return 0
+    if args.jobs < 1:
+        raise SystemExit(f"--jobs must be >= 1, got {args.jobs}")
+    print(cfg.describe(profile))
+    print(f"work folder: {root} (rerun the same command to resume; --status shows progress)", flush=True)
+    if args.jobs == 1:
+        import torch
+
+        torch.set_num_threads(1)
+        run_plan(cfg, root, max_wall_s=None if args.max_minutes is None else 60 * args.max_minutes)
+    else:
+        cmd = [sys.executable, "-m", "bkediff_minimal", "pusht-study", "--profile", profile, "--jobs", "1",
+               "--root", str(root), "--no-record"]
+        if args.max_minutes is not None:
+            cmd += ["--max-minutes", str(args.max_minutes)]
+        procs = [subprocess.Popen(cmd) for _ in range(args.jobs)]
+        codes = [p.wait() for p in procs]
+        if any(codes):
+            print(f"worker exit codes {codes}")
+            return max(codes)
+    if not args.no_record and all(r["state"] == "done" for r in plan_status(cfg, root)):
+        from .study_report import record
+
+        print(record(cfg, root, profile))
+    return 0
+
+
+COMMANDS["pusht-study"] = ("train, evaluate and diagnose every arm and seed of the PushT study (resumable; "
+                           "--status, --record)", _study_args, _study_run)

@@ -9,8 +9,8 @@ arm's forward noise (substitution III). With white noise the CM loss equals the 
 the CM loss is then the MSE on xi, with the same minimiser and a well-conditioned output space.
 
 Recipe (Diffusion Policy's state notebook / low-dim workspace, Chi et al. 2023): epsilon prediction, uniform step
-t in [0, 100), AdamW (betas 0.95, 0.999, weight decay 1e-6, lr 1e-4), cosine learning-rate schedule with linear
-warm-up (diffusers' ``get_scheduler('cosine')``), and an EMA of the weights with DP's power-law decay
+t in [0, 100), AdamW (betas 0.95, 0.999, weight decay 1e-6; lr 1e-3 here, DP's 1e-4 in ``paper``), cosine
+learning-rate schedule with linear warm-up (diffusers' ``get_scheduler('cosine')``), and an EMA of the weights with DP's power-law decay
 ``decay_k = min(1 - (1 + k)^-ema_power, ema_max)`` (k = number of previous EMA updates; ema_power 0.75,
 ema_max 0.9999), which is what is saved and evaluated.
 
@@ -74,10 +74,13 @@ class PolicyTrainConfig(ExperimentConfig):
     """One training run of a PushT diffusion policy (fields side by side per profile: `PolicyTrainConfig.table()`).
 
     Sizes: ``ci`` a 70k-parameter net for a few steps on 4 demonstrations (code paths only); ``book`` the
-    1.0M-parameter net (down_dims 32-64-128, the size that trains at ~1k samples/s on 2 cores) for a few minutes;
-    ``full`` the same net for ~2.4M samples (Diffusion Policy's state recipe, ~100 epochs of 200 demonstrations),
-    recorded once (DESIGN.md "Recorded runs"); ``paper`` an ~8M-parameter net (P15) with batch 256 for 50k
-    steps (the paper gives no step count; Diffusion Policy trains its low-dim PushT far longer).
+    1.0M-parameter net (down_dims 32-64-128, the size that trains at ~1k samples/s on one core) for 1,600 steps
+    (410k samples, 5-7 minutes); ``full`` the same net for 9,400 steps = 2.4M samples (Diffusion Policy's state
+    recipe, ~100 epochs of 200 demonstrations), recorded once (DESIGN.md "Recorded runs"); ``paper`` an
+    ~8M-parameter net (P15) with the paper's lr 1e-4 and batch 256 for 50k steps (the paper gives no step count).
+    The learning rate of ``book`` and ``full`` is 1e-3, not Diffusion Policy's 1e-4: the recipe sweep
+    (`benchmarks/pusht_recipe_sweep.py`, notes/pusht_recipe_sweep.md) found it better at every budget up to 1.2M
+    samples for both the white-MSE and the xi-parameterized colored-CM arm.
     """
 
     arm: str = "white-mse"
@@ -98,8 +101,8 @@ class PolicyTrainConfig(ExperimentConfig):
     kernel_size: int = 5
     num_train_timesteps: int = 100
     batch_size: int = 256
-    steps: int = 600
-    lr: float = 1e-4
+    steps: int = 1600
+    lr: float = 1e-3  # not DP's 1e-4: at <= 2.4M samples 1e-3 trains faster (notes/pusht_recipe_sweep.md)
     weight_decay: float = 1e-6
     warmup_steps: int = 100
     ema_power: float = 0.75
@@ -113,7 +116,8 @@ class PolicyTrainConfig(ExperimentConfig):
                    num_inference_steps=5),
         "book": {},
         "full": dict(steps=9400, warmup_steps=500),
-        "paper": dict(down_dims=(88, 176, 352), diffusion_step_embed_dim=128, steps=50_000, warmup_steps=500),
+        "paper": dict(down_dims=(88, 176, 352), diffusion_step_embed_dim=128, steps=50_000, warmup_steps=500,
+                      lr=1e-4),
     }
 
     def __post_init__(self):

@@ -1,0 +1,145 @@
+"""Kolmogorov-residual diagnostics of a PushT diffusion policy along its own rollouts (claims P2-P7, P12, P16).
+
+At every policy call of a rollout (env steps 0, n_a, 2 n_a, ...) we know the observation history the policy saw
+and the actions the rollout then executed. From those we form the *executed chunk* x0 (t_p actions aligned as the
+policy's chunk: x0[0] = a_{k-1}, x0[1] = a_k, ..., padded by repeating the first / last action, Diffusion
+Policy's padding), normalize it with the policy's action normalizer, noise it to a few diffusion steps t with the
+arm's own forward noise (x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) eta) and evaluate there:
+
+* ``rev``: ||R_rev[theta](x_t, s_t)||_H, the reverse-time Kolmogorov residual of the learned denoiser
+  (`residual.reverse_residual`, DESIGN.md "The Kolmogorov residual"), zero for an exact denoiser of *some* data
+  law with the arm's noise covariance C;
+* ``rev_cm``: the same residual field measured in the precision-weighted norm ||L^{-1} R|| / sqrt(t_p d) (the
+  Cameron-Martin-type norm of the arm's noise; L = I for white noise), the paper's "precision-weighted residual";
+* ``fwd``: the paper's forward operator (its eq. kolmogorov_residual) applied to the posterior mean h_theta,
+  ||R_fwd[h_theta]||_H (`residual.forward_residual`). Chapter 05 shows it is not zero even for exact denoisers,
+  so it is reported as the paper's literal quantity, not as a consistency check.
+
+The inter-step drift ||x0_hat^(k+1) - x0_hat^(k)|| along the reverse chain (the quantity the paper's PushT
+figure plots) is recorded by the rollout itself (``policy.return_info``). Also here: `auroc` for "does a
+rollout's mean residual predict its failure" (P12).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from ..diffusion import q_sample
+from ..residual import continuous_eps, forward_residual, h_norm, posterior_mean_from_eps, reverse_residual
+
+
+def call_steps(length: int, action_horizon: int) -> np.ndarray:
+    """Env steps at which the policy was called in a rollout of `length` steps: 0, n_a, 2 n_a, ... < length."""
+    if action_horizon < 1:
+        raise ValueError(f"action_horizon must be >= 1, got {action_horizon}")
+    return np.arange(0, max(int(length), 1), int(action_horizon))
+
+
+def call_inputs(states: np.ndarray, actions: np.ndarray, length: int, obs_horizon: int = 2,
+                pred_horizon: int = 16, action_horizon: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(steps (M,), observation histories (M, obs_horizon, 5), executed chunks (M, pred_horizon, 2)) of a rollout.
+
+    `states` (length + 1, 5) are the observations (states[0] the initial one), `actions` (length, 2) the executed
+    actions (`pusht.evaluate.run_episode` with ``record_states=True``). The history of the call at step k is
+    states[k - obs_horizon + 1 .. k] (the first state repeated before the start); the chunk is actions
+    a_{k - obs_horizon + 1} .. a_{k - obs_horizon + pred_horizon}, edge-padded.
+    """
+    states, actions = np.asarray(states, float), np.asarray(actions, float)
+    if states.ndim != 2 or actions.ndim != 2 or len(actions) < 1:
+        raise ValueError(f"states must be (T+1, 5) and actions (T >= 1, 2), got {states.shape}, {actions.shape}")
+    if not (len(states) == len(actions) + 1 and len(actions) >= length):
+        raise ValueError(f"need len(states) = len(actions) + 1 >= length + 1; got {len(states)}, {len(actions)}, "
+                         f"length {length}")
+    ks = call_steps(length, action_horizon)
+    lo = obs_horizon - 1
+    hist = np.stack([states[np.clip(np.arange(k - lo, k + 1), 0, None)] for k in ks])
+    idx = np.clip(np.arange(pred_horizon)[None, :] + ks[:, None] - lo, 0, length - 1)
+    return ks, hist, actions[idx]
+
+
+def residuals_at(policy, obs: np.ndarray, chunks: np.ndarray, steps: Sequence[int] = (10, 50), probes: int = 4,
+                 seed: int = 0, batch: int = 64, forward: bool = True) -> dict[str, np.ndarray]:
+    """Residuals of `policy`'s denoiser at the noised executed chunks: dict of (M, len(steps)) arrays.
+
+    Keys 'rev', 'rev_cm' and (with `forward`) 'fwd' (see the module docstring). `obs` (M, obs_horizon, 5) and
+    `chunks` (M, t_p, 2) are in env units; `steps` are diffusion steps in [0, num_train_timesteps); the noise and
+    the Hutchinson probes (`probes` colored Gaussian probes; 0 = the exact trace) are drawn from `seed`.
+    """
+    sch, noise = policy.schedule, policy.noise
+    T = len(sch.s)
+    steps = [int(t) for t in steps]
+    if not steps or any(not 0 <= t < T for t in steps):
+        raise ValueError(f"steps must be diffusion steps in [0, {T}), got {steps}")
+    if probes < 0:
+        raise ValueError(f"probes must be >= 0 (0 = exact trace), got {probes}")
+    kind, n_pr = ("exact", 8) if probes == 0 else ("gaussian", int(probes))
+    obs_t = policy.obs_normalizer.normalize(torch.as_tensor(np.asarray(obs), dtype=torch.float32))
+    x0 = policy.action_normalizer.normalize(torch.as_tensor(np.asarray(chunks), dtype=torch.float32))
+    M = len(x0)
+    gen = torch.Generator().manual_seed(int(seed))
+    out = {k: np.zeros((M, len(steps))) for k in (("rev", "rev_cm", "fwd") if forward else ("rev", "rev_cm"))}
+    was = policy.training
+    policy.eval()
+    try:
+        for j, t in enumerate(steps):
+            tt = torch.full((M,), t)
+            xt, _ = q_sample(x0, tt, noise, sch, generator=gen)
+            for i in range(0, M, batch):
+                sl = slice(i, i + batch)
+                eps_s = continuous_eps(policy.eps, sch, cond=obs_t[sl])
+                s = sch.s[t].float().expand(xt[sl].shape[0])
+                R = reverse_residual(eps_s, xt[sl], s, noise, probes=kind, n_probes=n_pr, generator=gen).detach()
+                out["rev"][sl, j] = h_norm(R).numpy()
+                w = noise.whiten(R)
+                out["rev_cm"][sl, j] = torch.sqrt((w ** 2).mean((-2, -1))).numpy()
+                if forward:
+                    h = lambda y, ss: posterior_mean_from_eps(eps_s, y, ss)
+                    F = forward_residual(h, xt[sl], s, noise, probes=kind, n_probes=n_pr, generator=gen).detach()
+                    out["fwd"][sl, j] = h_norm(F).numpy()
+    finally:
+        policy.train(was)
+    return out
+
+
+def episode_residuals(policy, episode: dict, steps: Sequence[int] = (10, 50), probes: int = 4, seed: int = 0,
+                      obs_horizon: int | None = None, action_horizon: int | None = None,
+                      forward: bool = True) -> dict[str, np.ndarray]:
+    """`residuals_at` for every policy call of one recorded rollout (a `run_episode` result with states/actions).
+
+    Returns the call steps ('k', (M,)) and the residual arrays (M, len(steps)).
+    """
+    spec = policy.spec
+    oh = spec.obs_horizon if obs_horizon is None else obs_horizon
+    ah = spec.action_horizon if action_horizon is None else action_horizon
+    ks, hist, chunks = call_inputs(episode["states"], episode["actions"], int(episode["length"]), oh,
+                                   spec.pred_horizon, ah)
+    out = residuals_at(policy, hist, chunks, steps, probes, seed, forward=forward)
+    out["k"] = ks
+    return out
+
+
+def auroc(scores: Sequence[float], labels: Sequence[bool]) -> float:
+    """Area under the ROC curve of `scores` for the positive `labels` (P(score_pos > score_neg), ties 1/2).
+
+    NaN when one class is empty. Computed from ranks (Mann-Whitney U), O(n log n).
+    """
+    s = np.asarray(scores, float)
+    y = np.asarray(labels, bool)
+    if s.shape != y.shape or s.ndim != 1:
+        raise ValueError(f"scores and labels must be 1-D of equal length, got {s.shape}, {y.shape}")
+    n1, n0 = int(y.sum()), int((~y).sum())
+    if n1 == 0 or n0 == 0:
+        return float("nan")
+    order = np.argsort(s, kind="mergesort")
+    ranks = np.empty(len(s))
+    sorted_s = s[order]
+    i = 0
+    while i < len(s):  # average ranks over ties
+        j = i
+        while j + 1 < len(s) and sorted_s[j + 1] == sorted_s[i]:
+            j += 1
+        ranks[order[i:j + 1]] = 0.5 * (i + j) + 1.0
+        i = j + 1
+    return float((ranks[y].sum() - n1 * (n1 + 1) / 2.0) / (n1 * n0))

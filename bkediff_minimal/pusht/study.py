@@ -1,0 +1,437 @@
+"""The PushT study: every arm of the paper trained, evaluated and diagnosed, seed by seed (claims P1-P16).
+
+A *unit* is one (arm, seed): train the policy (`train.train_policy`, resumable), roll it out on the evaluation
+seeds with each sampler of the config (`evaluate.evaluate`, rollouts recorded), and evaluate the Kolmogorov
+residuals along the headline sampler's rollouts (`diagnostics.episode_residuals`). A unit writes, in its folder,
+
+    ckpt.pt, policy.pt        the training checkpoint and the EMA policy
+    train.json                config, per-epoch history, wall time, samples/s, FLOPs per sample, matmul peak
+    eval_<sampler>.npz/.json  per-episode traces (max reward, success step, rewards, per-call drift) and summary
+    diag.npz / diag.json      per-call residuals and per-episode means, AUROC of residual vs failure
+    done                      marker (with the source hash of the modules that produced the unit)
+
+`run_plan` works through the config's plan in order; several processes may share one plan (a unit is claimed by
+an atomic lock folder; a lock whose process is gone is taken over), so ``--jobs 2`` uses both cores. `collect`
+summarizes the finished units and `record` writes the recorded result under ``results/pusht/`` (summary, traces,
+the best seed's weights of the white-MSE and colored-CM arms, provenance, claim records). Rollouts run
+``max_steps`` (400) steps; the score of the paper's protocol is the max reward over the first ``score_steps``
+(300): the first 300 steps of a 400-step rollout are the 300-step rollout, so one run gives both (P11).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, ClassVar
+
+import numpy as np
+
+from ..experiments.artifacts import source_hash
+from ..experiments.config import ExperimentConfig
+from ..paths import artifact_root, results_root
+
+EXPERIMENT = "pusht"
+MIXED_ALPHAS = (0.15, 0.25, 0.5, 0.75, 0.85)
+# Priority order: the comparisons the claims need first, so an interrupted study has the most informative units.
+FULL_PLAN = (
+    "white-mse:0", "colored-cm:0", "colored-cm-xi:0", "colored-mse:0", "colored-mixed0.5:0",
+    "white-mse:1", "colored-cm:1", "colored-mixed0.15:0", "colored-mixed0.25:0", "colored-mixed0.75:0",
+    "colored-mixed0.85:0", "white-mse:2", "colored-cm:2", "colored-cm-xi:1", "colored-cm-xi:2",
+)
+PAPER_PLAN = tuple(f"{a}:{s}" for s in range(5) for a in
+                   ("white-mse", "colored-cm", "colored-cm-xi", "colored-mse",
+                    *(f"colored-mixed{a}" for a in MIXED_ALPHAS)))
+SAMPLER_RE = re.compile(r"^(ddpm|ddim)(\d+)(?:-eta([0-9.]+))?$")
+STUDY_MODULES = ("bkediff_minimal.pusht.study", "bkediff_minimal.pusht.diagnostics", "bkediff_minimal.pusht.evaluate",
+                 "bkediff_minimal.pusht.env", "bkediff_minimal.pusht.geometry", "bkediff_minimal.residual",
+                 "bkediff_minimal.pusht.policy", "bkediff_minimal.pusht.train", "bkediff_minimal.nets",
+                 "bkediff_minimal.diffusion", "bkediff_minimal.noise", "bkediff_minimal.losses",
+                 "bkediff_minimal.kernels")
+
+
+def parse_sampler(name: str) -> dict:
+    """``'ddpm100'`` / ``'ddim10'`` / ``'ddim10-eta1'`` -> dict(sampler, num_inference_steps, ddim_eta)."""
+    m = SAMPLER_RE.match(str(name))
+    if not m:
+        raise ValueError(f"sampler={name!r} is not 'ddpm<steps>', 'ddim<steps>' or 'ddim<steps>-eta<eta>' "
+                         "(e.g. 'ddpm100', 'ddim10', 'ddim10-eta1')")
+    kind, n, eta = m.group(1), int(m.group(2)), float(m.group(3) or 0.0)
+    if kind == "ddpm" and eta:
+        raise ValueError(f"sampler={name!r}: eta applies to ddim only")
+    if not 0.0 <= eta <= 1.0:
+        raise ValueError(f"sampler={name!r}: eta must lie in [0, 1]")
+    return dict(sampler=kind, num_inference_steps=n, ddim_eta=eta)
+
+
+def parse_unit(unit: str) -> tuple[str, int]:
+    """``'colored-cm:1'`` -> ('colored-cm', 1)."""
+    from .train import parse_arm
+
+    arm, _, seed = str(unit).partition(":")
+    if not seed.isdigit():
+        raise ValueError(f"unit={unit!r} is not '<arm>:<seed>' (e.g. 'colored-cm:0')")
+    parse_arm(arm)
+    return arm, int(seed)
+
+
+@dataclass(frozen=True)
+class PushTStudyConfig(ExperimentConfig):
+    """Which arms and seeds, how each is trained (`train_profile` of `PolicyTrainConfig`) and evaluated.
+
+    ``full`` is the recorded study (3 seeds of white-MSE and colored-CM, the others 1 seed, 2.4M samples each);
+    ``book`` the live run of the book (white-MSE and colored-CM, 1 seed, a few minutes each); ``ci`` code paths
+    only; ``paper`` every arm with 5 seeds at the paper's network size (a GPU's work).
+    """
+
+    plan: tuple = FULL_PLAN
+    train_profile: str = "full"
+    n_episodes: int = 50
+    max_steps: int = 400
+    score_steps: int = 300
+    samplers: tuple = ("ddim10-eta1", "ddim10")  # the first is the headline (and the diagnosed one)
+    residual_steps: tuple = (10, 50)
+    residual_probes: int = 4
+    residual_seed: int = 0
+    SIZES: ClassVar[dict] = {
+        "ci": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="ci", n_episodes=2, max_steps=24,
+                   score_steps=16, samplers=("ddim3-eta1", "ddim3"), residual_steps=(10,), residual_probes=1),
+        "book": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="book"),
+        "full": {},
+        "paper": dict(plan=PAPER_PLAN, train_profile="paper", samplers=("ddpm100", "ddim10")),
+    }
+
+    def __post_init__(self):
+        object.__setattr__(self, "plan", tuple(self.plan))
+        object.__setattr__(self, "samplers", tuple(self.samplers))
+        object.__setattr__(self, "residual_steps", tuple(int(s) for s in self.residual_steps))
+        for u in self.plan:
+            parse_unit(u)
+        if not self.samplers:
+            raise ValueError("samplers must name at least one sampler, e.g. ('ddim10-eta1',)")
+        for s in self.samplers:
+            parse_sampler(s)
+        if not 1 <= self.score_steps <= self.max_steps:
+            raise ValueError(f"score_steps must lie in [1, max_steps={self.max_steps}], got {self.score_steps}")
+        if self.n_episodes < 1 or self.residual_probes < 0:
+            raise ValueError(f"need n_episodes >= 1 and residual_probes >= 0, got {self.n_episodes}, "
+                             f"{self.residual_probes}")
+
+    @property
+    def arms(self) -> list[str]:
+        return list(dict.fromkeys(parse_unit(u)[0] for u in self.plan))
+
+    def train_config(self, arm: str, seed: int):
+        from .train import PolicyTrainConfig
+
+        return PolicyTrainConfig.for_profile(self.train_profile, arm=arm, seed=seed)
+
+
+def study_root(profile: str) -> Path:
+    return artifact_root() / "pusht_study" / profile
+
+
+def unit_name(arm: str, seed: int) -> str:
+    return f"{arm}-s{seed}"
+
+
+# ------------------------------------------------------------------------------------------- machine
+def matmul_peak_gflops(n: int = 1024, repeats: int = 5) -> float:
+    """Float32 matmul peak of this process's torch threads (best of `repeats`), GFLOPS (2 n^3 per product)."""
+    import torch
+
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t0)
+    return 2 * n ** 3 / best / 1e9
+
+
+def training_flops_per_sample(policy, batch: int = 16) -> float:
+    """FLOPs of one training sample, forward and backward (matmuls and convolutions, `FlopCounterMode`)."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    spec = policy.spec
+    model = policy.model
+    x = torch.randn(batch, spec.pred_horizon, 2)
+    t = torch.randint(0, spec.num_train_timesteps, (batch,))
+    c = torch.randn(batch, spec.obs_horizon, 5)
+    with FlopCounterMode(display=False) as fc:
+        ((policy.noise_from_output(model(x, t, policy.condition(c))) - x) ** 2).mean().backward()
+    model.zero_grad(set_to_none=True)
+    return fc.get_total_flops() / batch
+
+
+# ---------------------------------------------------------------------------------------------- unit
+def _jdump(path: Path, obj: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else float(o)))
+    tmp.replace(path)
+
+
+def _pad(rows: list, fill=np.nan) -> np.ndarray:
+    n = max((len(r) for r in rows), default=0)
+    out = np.full((len(rows), n), fill, dtype=float)
+    for i, r in enumerate(rows):
+        out[i, :len(r)] = r
+    return out
+
+
+def episode_metrics(ev: dict, score_steps: int) -> dict:
+    """Scores of a recorded evaluation at the protocol length `score_steps` and at the full rollout length."""
+    rewards = np.asarray(ev["rewards"], float)  # (N, max_steps), NaN after the episode ended
+    success_step = np.asarray(ev["success_step"])
+    max_r = np.nanmax(rewards[:, :score_steps], axis=1)
+    succ = (success_step > 0) & (success_step <= score_steps)
+    return dict(score=float(max_r.mean()), success_rate=float(succ.mean()), max_reward=max_r, success=succ,
+                score_long=float(np.nanmax(rewards, axis=1).mean()), success_rate_long=float((success_step > 0).mean()))
+
+
+def _train_stage(cfg: PushTStudyConfig, arm: str, seed: int, work: Path, data, log, max_wall_s) -> dict | None:
+    import torch
+
+    from .train import train_policy
+
+    tcfg = cfg.train_config(arm, seed)
+    path = work / "train.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    peak = matmul_peak_gflops()
+    r = train_policy(tcfg, work, data=data, show_progress=log is print, log=log, max_wall_s=max_wall_s)
+    if r.step < tcfg.steps:
+        return None  # out of time this sitting; the checkpoint is kept
+    flops = training_flops_per_sample(r.policy)
+    out = dict(arm=arm, seed=seed, config=json.loads(tcfg.to_json()), history=r.history, wall_s=r.wall_s,
+               samples_per_s=r.samples_per_s, samples=tcfg.steps * tcfg.batch_size, flops_per_sample=flops,
+               train_tflop=flops * tcfg.steps * tcfg.batch_size / 1e12, matmul_peak_gflops=peak,
+               fraction_of_peak=flops * tcfg.steps * tcfg.batch_size / max(r.wall_s, 1e-9) / (peak * 1e9),
+               torch_threads=torch.get_num_threads(), host=socket.gethostname(), load_avg=os.getloadavg())
+    _jdump(path, out)
+    return out
+
+
+def _eval_stage(cfg: PushTStudyConfig, work: Path, sampler: str) -> dict:
+    from .evaluate import PushTEvalConfig, evaluate
+    from .policy import policy_factory
+
+    js, npz = work / f"eval_{sampler}.json", work / f"eval_{sampler}.npz"
+    if js.exists() and npz.exists():
+        return json.loads(js.read_text())
+    sp = parse_sampler(sampler)
+    factory = policy_factory(work / "policy.pt", sp["sampler"], sp["num_inference_steps"], sp["ddim_eta"],
+                             return_info=True)
+    ecfg = PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, n_workers=1)
+    ev = evaluate(factory, ecfg, record_states=True, desc=f"eval {work.name} {sampler}")
+    m = episode_metrics(ev, cfg.score_steps)
+    drift = _pad([[d.get("drift_mean", np.nan) for d in calls] for calls in ev["diagnostics"]])
+    lengths = np.asarray(ev["length"])
+    states = [np.asarray(s) for s in ev["states"]]
+    actions = [np.asarray(a) for a in ev["actions"]]
+    np.savez_compressed(npz, seeds=ev["seeds"], rewards=ev["rewards"].astype(np.float32),
+                        success_step=ev["success_step"], length=lengths, drift=drift,
+                        states=_stack_ragged(states), actions=_stack_ragged(actions))
+    summary = dict(sampler=sampler, **{k: m[k] for k in ("score", "success_rate", "score_long", "success_rate_long")},
+                   max_reward=m["max_reward"], success=m["success"], success_step=ev["success_step"],
+                   success_curve=ev["success_curve"], drift_episode=np.nanmean(drift, axis=1),
+                   wall_s=ev["wall_s"], n_episodes=ev["n_episodes"], max_steps=cfg.max_steps,
+                   score_steps=cfg.score_steps)
+    _jdump(js, summary)
+    return json.loads(js.read_text())
+
+
+def _stack_ragged(rows: list[np.ndarray]) -> np.ndarray:
+    """(N, T_max, D) with NaN padding."""
+    n = max(len(r) for r in rows)
+    out = np.full((len(rows), n, rows[0].shape[-1]), np.nan, dtype=np.float32)
+    for i, r in enumerate(rows):
+        out[i, :len(r)] = r
+    return out
+
+
+def _diag_stage(cfg: PushTStudyConfig, work: Path, sampler: str) -> dict:
+    from . import diagnostics
+    from .policy import DiffusionPolicy
+
+    js = work / "diag.json"
+    if js.exists():
+        return json.loads(js.read_text())
+    ev = np.load(work / f"eval_{sampler}.npz")
+    policy = DiffusionPolicy.load(work / "policy.pt")
+    per_call = {k: [] for k in ("rev", "rev_cm", "fwd")}
+    t0 = time.perf_counter()
+    for i in range(len(ev["length"])):
+        L = int(ev["length"][i])
+        episode = dict(states=ev["states"][i, :L + 1], actions=ev["actions"][i, :L], length=L)
+        r = diagnostics.episode_residuals(policy, episode, cfg.residual_steps, cfg.residual_probes,
+                                          seed=cfg.residual_seed + i)
+        for k in per_call:
+            per_call[k].append(r[k].mean(axis=1))  # mean over the diffusion steps, per call
+    wall = time.perf_counter() - t0
+    arrays = {k: _pad(v) for k, v in per_call.items()}
+    np.savez_compressed(work / "diag.npz", **arrays)
+    summ = json.loads((work / f"eval_{sampler}.json").read_text())
+    fail = ~np.asarray(summ["success"], bool)
+    out = dict(sampler=sampler, steps=list(cfg.residual_steps), probes=cfg.residual_probes, wall_s=wall)
+    drift_ep = np.asarray(summ["drift_episode"], float)
+    for k, a in list(arrays.items()) + [("drift", None)]:
+        ep = np.nanmean(a, axis=1) if a is not None else drift_ep
+        out[f"{k}_episode"] = ep
+        out[f"{k}_mean"] = float(np.nanmean(ep))
+        out[f"{k}_auroc_failure"] = diagnostics.auroc(ep, fail)
+    _jdump(js, out)
+    return json.loads(js.read_text())
+
+
+def run_unit(cfg: PushTStudyConfig, arm: str, seed: int, work: str | Path, data: dict | None = None,
+             log: Callable[[str], None] | None = None, max_wall_s: float | None = None) -> dict | None:
+    """Train, evaluate and diagnose one (arm, seed) in `work`; every stage resumes or is skipped when done.
+
+    Returns the unit's summary (`load_unit`), or None if training stopped at `max_wall_s` (call again).
+    """
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    done = work / "done"
+    if done.exists():
+        return load_unit(work)
+    if _train_stage(cfg, arm, seed, work, data, log, max_wall_s) is None:
+        return None
+    for s in cfg.samplers:
+        _eval_stage(cfg, work, s)
+    _diag_stage(cfg, work, cfg.samplers[0])
+    _jdump(done, dict(source_hash=source_hash(STUDY_MODULES), finished=time.strftime("%Y-%m-%dT%H:%M:%S"),
+                      host=socket.gethostname()))
+    return load_unit(work)
+
+
+def load_unit(work: str | Path) -> dict:
+    """A finished unit's train.json, eval_*.json and diag.json in one dict (keys 'train', 'eval', 'diag', 'done')."""
+    work = Path(work)
+    out = {"name": work.name, "dir": str(work), "train": json.loads((work / "train.json").read_text()),
+           "eval": {p.stem[len("eval_"):]: json.loads(p.read_text()) for p in sorted(work.glob("eval_*.json"))},
+           "diag": json.loads((work / "diag.json").read_text()) if (work / "diag.json").exists() else None,
+           "done": json.loads((work / "done").read_text()) if (work / "done").exists() else None}
+    return out
+
+
+def run_unit_cached(cfg: PushTStudyConfig, arm: str, seed: int, show_progress: bool = True) -> dict:
+    """`run_unit` through the artifact cache (for the book's live run): key = config, arm, seed, source."""
+    from ..experiments.artifacts import cached
+
+    def compute(work: Path) -> dict:
+        u = run_unit(cfg, arm, seed, work, log=print if show_progress else None)
+        return {"unit_dir": str(work), "name": u["name"]}
+
+    res = cached(f"pusht_study_live/{unit_name(arm, seed)}", {"config": json.loads(cfg.to_json()), "arm": arm,
+                 "seed": seed}, STUDY_MODULES, compute)
+    return load_unit(res["_dir"])
+
+
+# -------------------------------------------------------------------------------------------- plan
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _boot_id() -> str:
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return ""
+
+
+def _claim(work: Path) -> bool:
+    """Atomically claim a unit folder (a ``lock`` folder with our pid); take over a lock whose owner is gone."""
+    work.mkdir(parents=True, exist_ok=True)
+    lock = work / "lock"
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "boot": _boot_id()}
+    for _ in range(2):
+        try:
+            lock.mkdir()
+            (lock / "owner.json").write_text(json.dumps(me))
+            return True
+        except FileExistsError:
+            try:
+                owner = json.loads((lock / "owner.json").read_text())
+            except (OSError, ValueError):
+                owner = {}
+            stale = (owner.get("host") == me["host"] and
+                     (owner.get("boot") != me["boot"] or not _pid_alive(int(owner.get("pid", -1)))))
+            if not stale:
+                return False
+            shutil.rmtree(lock, ignore_errors=True)
+    return False
+
+
+def _release(work: Path) -> None:
+    shutil.rmtree(work / "lock", ignore_errors=True)
+
+
+def run_plan(cfg: PushTStudyConfig, root: str | Path, log: Callable[[str], None] = print,
+             max_wall_s: float | None = None) -> int:
+    """Work through `cfg.plan` in order, skipping finished units and units another process holds.
+
+    Returns the number of units this call finished. `max_wall_s` bounds the whole call (training checkpoints).
+    """
+    from .train import load_demonstrations
+
+    root = Path(root)
+    data = load_demonstrations(cfg.train_config(*parse_unit(cfg.plan[0])).dataset)
+    t0 = time.perf_counter()
+    n = 0
+    for u in cfg.plan:
+        arm, seed = parse_unit(u)
+        work = root / unit_name(arm, seed)
+        if (work / "done").exists() or not _claim(work):
+            continue
+        try:
+            left = None if max_wall_s is None else max_wall_s - (time.perf_counter() - t0)
+            if left is not None and left <= 0:
+                break
+            log(f"[{time.strftime('%H:%M:%S')}] unit {u}: start (pid {os.getpid()})")
+            r = run_unit(cfg, arm, seed, work, data=data, log=log, max_wall_s=left)
+            if r is None:
+                log(f"unit {u}: out of time, checkpoint kept")
+                break
+            ev = r["eval"][cfg.samplers[0]]
+            log(f"[{time.strftime('%H:%M:%S')}] unit {u}: done, score {ev['score']:.3f}, success "
+                f"{ev['success_rate']:.2f}, train {r['train']['wall_s']:.0f} s")
+            n += 1
+        finally:
+            _release(work)
+    return n
+
+
+def plan_status(cfg: PushTStudyConfig, root: str | Path) -> list[dict]:
+    """Per unit of the plan: 'done', 'running' (locked), 'started' (checkpoint) or 'todo', with the step reached."""
+    import torch
+
+    root = Path(root)
+    rows = []
+    for u in cfg.plan:
+        arm, seed = parse_unit(u)
+        w = root / unit_name(arm, seed)
+        state = ("done" if (w / "done").exists() else "running" if (w / "lock").exists()
+                 else "started" if (w / "ckpt.pt").exists() else "todo")
+        step = None
+        if (w / "ckpt.pt").exists() and state != "done":
+            try:
+                step = int(torch.load(w / "ckpt.pt", weights_only=True, map_location="cpu").get("step", -1))
+            except Exception:
+                step = None
+        rows.append(dict(unit=u, state=state, step=step))
+    return rows
