@@ -13,6 +13,8 @@ parts:
   - caption: PushT
     chapters:
       - file: book/10_pusht_benchmark
+      - file: book/11_pusht_training
+      - file: book/12_pusht_residual
   - caption: Manufacturing
     chapters:
       - file: book/20_conwip_line

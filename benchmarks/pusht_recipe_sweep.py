@@ -21,6 +21,11 @@ plus the colored-cm arms at lr 1e-3; ``long`` = one longer white-mse run for sco
     nice .venv/bin/python benchmarks/pusht_recipe_sweep.py --runs cond --episodes 20 --threads 1
     nice .venv/bin/python benchmarks/pusht_recipe_sweep.py --runs w32-lr1e-3,w16-lr1e-3 --episodes 20
     .venv/bin/python benchmarks/pusht_recipe_sweep.py --table      # print the table of all finished runs
+    .venv/bin/python benchmarks/pusht_recipe_sweep.py --check      # which runs a sweep would (re)train
+    .venv/bin/python benchmarks/pusht_recipe_sweep.py --record     # results/pusht_recipe_sweep/ from the JSONs
+
+Every run states its training fields (arm, lr, steps, warm-up, down_dims, step-embedding dim, batch) explicitly:
+the book profile's defaults changed after the runs (lr 1e-3, 1,600 steps) and must not leak into them.
 """
 from __future__ import annotations
 
@@ -36,25 +41,38 @@ import torch
 from bkediff_minimal.paths import artifact_root
 
 STEPS = 800  # 800 x 256 = 205k samples (~9 epochs of 190 demonstrations): ~5 min for the book net on 1 thread
+BATCH = 256
+WARMUP = 100
 SMALL = dict(down_dims=(16, 32, 64), diffusion_step_embed_dim=16)
 BOOK = dict(down_dims=(32, 64, 128), diffusion_step_embed_dim=32)
 
+
+def _run(arm: str, net: dict, lr: float, steps: int = STEPS) -> dict:
+    """A run's `PolicyTrainConfig` overrides, every field the sweep set or relied on stated explicitly.
+
+    The book profile's defaults have changed since the runs were made (lr 1e-4 -> 1e-3, steps 800 -> 1600), so
+    nothing here may come from them: with the fields spelled out, a finished run's JSON keeps matching the config
+    built now (``--check``) and is not retrained.
+    """
+    return dict(arm=arm, **net, lr=lr, steps=steps, warmup_steps=WARMUP, batch_size=BATCH)
+
+
 RUNS = {  # name: PolicyTrainConfig overrides of the book profile
     # the conditioning question (part 1): same net, lr, steps, seed; only the arm differs
-    "white-mse": dict(arm="white-mse", **BOOK, steps=STEPS, lr=1e-4),
-    "colored-mse": dict(arm="colored-mse", **BOOK, steps=STEPS, lr=1e-4),
-    "colored-cm": dict(arm="colored-cm", **BOOK, steps=STEPS, lr=1e-4),
-    "colored-cm-xi": dict(arm="colored-cm-xi", **BOOK, steps=STEPS, lr=1e-4),
+    "white-mse": _run("white-mse", BOOK, 1e-4),
+    "colored-mse": _run("colored-mse", BOOK, 1e-4),
+    "colored-cm": _run("colored-cm", BOOK, 1e-4),
+    "colored-cm-xi": _run("colored-cm-xi", BOOK, 1e-4),
     # width x learning rate for the standard DDPM arm (white-mse above is w32-lr1e-4)
-    "w32-lr1e-3": dict(arm="white-mse", **BOOK, steps=STEPS, lr=1e-3),
-    "w16-lr1e-4": dict(arm="white-mse", **SMALL, steps=STEPS, lr=1e-4),
-    "w16-lr1e-3": dict(arm="white-mse", **SMALL, steps=STEPS, lr=1e-3),
-    "colored-cm-lr1e-3": dict(arm="colored-cm", **BOOK, steps=STEPS, lr=1e-3),
-    "colored-cm-xi-lr1e-3": dict(arm="colored-cm-xi", **BOOK, steps=STEPS, lr=1e-3),
+    "w32-lr1e-3": _run("white-mse", BOOK, 1e-3),
+    "w16-lr1e-4": _run("white-mse", SMALL, 1e-4),
+    "w16-lr1e-3": _run("white-mse", SMALL, 1e-3),
+    "colored-cm-lr1e-3": _run("colored-cm", BOOK, 1e-3),
+    "colored-cm-xi-lr1e-3": _run("colored-cm-xi", BOOK, 1e-3),
     # score against compute: 3x the samples
-    "long-w32-lr1e-3": dict(arm="white-mse", **BOOK, steps=3 * STEPS, lr=1e-3),
-    "long-colored-cm-xi-lr1e-3": dict(arm="colored-cm-xi", **BOOK, steps=3 * STEPS, lr=1e-3),
-    "long6-w32-lr1e-3": dict(arm="white-mse", **BOOK, steps=6 * STEPS, lr=1e-3),  # 1.2M samples
+    "long-w32-lr1e-3": _run("white-mse", BOOK, 1e-3, steps=3 * STEPS),
+    "long-colored-cm-xi-lr1e-3": _run("colored-cm-xi", BOOK, 1e-3, steps=3 * STEPS),
+    "long6-w32-lr1e-3": _run("white-mse", BOOK, 1e-3, steps=6 * STEPS),  # 1.2M samples
 }
 GROUPS = {
     "cond": ["white-mse", "colored-mse", "colored-cm", "colored-cm-xi"],
@@ -75,15 +93,176 @@ def flops_per_sample(policy) -> float:
     return fc.get_total_flops() / 32
 
 
+def run_tag(name: str, seed: int = 0) -> str:
+    return name if seed == 0 else f"{name}-s{seed}"
+
+
+def run_config(name: str, seed: int = 0):
+    """The `PolicyTrainConfig` of run `name` (book profile + the run's explicit fields)."""
+    from bkediff_minimal.pusht.train import PolicyTrainConfig
+
+    return PolicyTrainConfig.for_profile("book", seed=seed, **RUNS[name])
+
+
+def _recorded_runs(out: Path) -> list[tuple[str, int, Path]]:
+    """(run name, seed, JSON path) of every defined run with a JSON under `out` (seed 0 and any ``-s<seed>``)."""
+    found = []
+    for name in RUNS:
+        for p in sorted(out.glob(f"{name}*.json")):
+            rest = p.stem[len(name):]
+            if rest == "":
+                found.append((name, 0, p))
+            elif rest.startswith("-s") and rest[2:].isdigit():
+                found.append((name, int(rest[2:]), p))
+    return found
+
+
+def check(out: Path) -> int:
+    """For every defined run: does its JSON's config equal the config built now (i.e. would it be kept)?
+
+    Prints one line per run (seed 0, plus any other seed with a JSON) and returns the number of runs that a
+    sweep command would (re)train: no JSON, no finished training, or a config that differs (fields listed).
+    """
+    recorded = {(n, sd): p for n, sd, p in _recorded_runs(out)}
+    todo = 0
+    for name in RUNS:
+        seeds = sorted({0} | {sd for n, sd in recorded if n == name})
+        for seed in seeds:
+            tag = run_tag(name, seed)
+            cfg = json.loads(run_config(name, seed).to_json())
+            p = recorded.get((name, seed))
+            if p is None:
+                todo += 1
+                print(f"{tag:28s} NO JSON: would train")
+                continue
+            rec = json.loads(p.read_text())
+            got = rec.get("config", {})
+            diff = sorted(k for k in set(cfg) | set(got) if cfg.get(k) != got.get(k))
+            evals = ", ".join(sorted(k for k in rec if k.startswith("eval_"))) or "no evaluation"
+            if diff:
+                todo += 1
+                print(f"{tag:28s} MISMATCH: would retrain; " + "; ".join(
+                    f"{k}: json {got.get(k)!r} vs now {cfg.get(k)!r}" for k in diff))
+            elif "history" not in rec:
+                todo += 1
+                print(f"{tag:28s} config matches, training not finished: would train")
+            else:
+                print(f"{tag:28s} config matches: kept (not retrained); {evals}")
+    print(f"{todo} of the defined runs would be (re)trained")
+    return todo
+
+
+def _mtime_utc(p: Path) -> str | None:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(p.stat().st_mtime)) if p.exists() else None
+
+
+def _source_hash_at(commit: str, modules) -> str | None:
+    """`experiments.artifacts.source_hash` of `modules` as their files were at git `commit` (read-only git show)."""
+    import hashlib
+    import subprocess
+
+    from bkediff_minimal.experiments.artifacts import _module_files
+    from bkediff_minimal.paths import repo_root
+
+    root = repo_root()
+    h = hashlib.sha256()
+    try:
+        for f in sorted({f for m in modules for f in _module_files(m)}):
+            blob = subprocess.run(["git", "show", f"{commit}:{f.resolve().relative_to(root.resolve())}"], cwd=root,
+                                  capture_output=True, timeout=10)
+            if blob.returncode != 0:  # the file did not exist then
+                continue
+            h.update(f.name.encode())
+            h.update(blob.stdout)
+    except Exception:
+        return None
+    return h.hexdigest()[:16]
+
+
+def record(out: Path) -> int:
+    """Write ``results/pusht_recipe_sweep/runs.json`` (one row per finished run) and its provenance.
+
+    Reads the finished run JSONs only (no training, no evaluation). A run whose config no longer equals the
+    config built now is left out (``--check`` says which).
+    """
+    from bkediff_minimal.experiments.recorded import write_provenance
+    from bkediff_minimal.paths import results_root
+    from bkediff_minimal.pusht.train import TRAIN_MODULES
+
+    rows, configs, runs_meta, missing, skipped = [], {}, {}, [], []
+    wall = 0.0
+    recorded = {(n, sd): p for n, sd, p in _recorded_runs(out)}
+    for name in RUNS:
+        if (name, 0) not in recorded:
+            missing.append(name)
+    for (name, seed), p in recorded.items():
+        rec = json.loads(p.read_text())
+        tag = run_tag(name, seed)
+        cfg = json.loads(run_config(name, seed).to_json())
+        if rec.get("config") != cfg or "history" not in rec:
+            skipped.append(tag)
+            continue
+        c, h, m = rec["config"], rec["history"], rec["modes"]
+        evs = {k: v for k, v in rec.items() if k.startswith("eval_")}
+        best = max(evs.values(), key=lambda v: v["n_episodes"]) if evs else None  # the largest evaluation
+        eval_wall = float(sum(v.get("wall_s", 0.0) for v in evs.values()))
+        policy_file = Path(rec["policy"])
+        trained_at = _mtime_utc(policy_file if policy_file.is_absolute() else Path.cwd() / policy_file)
+        rows.append(dict(
+            name=tag, run=name, seed=seed, arm=c["arm"], down_dims=c["down_dims"],
+            diffusion_step_embed_dim=c["diffusion_step_embed_dim"], lr=c["lr"], batch=c["batch_size"],
+            steps=rec["steps"], warmup_steps=c["warmup_steps"], params=rec["params"], samples=rec["samples"],
+            mflop_per_sample=rec["flops_per_sample"] / 1e6, train_tflop=rec["train_flops"] / 1e12,
+            wall_s=rec["train_wall_s"], samples_per_s=rec["samples_per_s"], val_mse=h["val_mse"][-1],
+            ema_val_mse=h["ema_val_mse"][-1], rel_err_top3=m["rel_top3"], rel_err_rest=m["rel_rest"],
+            score=best["mean_score"] if best else None, success=best["success_rate"] if best else None,
+            n_episodes=best["n_episodes"] if best else 0,
+            evaluations={k: dict(mean_score=v["mean_score"], success_rate=v["success_rate"],
+                                 n_episodes=v["n_episodes"], wall_s=v.get("wall_s")) for k, v in sorted(evs.items())},
+            random_policy_score=None,  # this script does not evaluate a random-policy baseline
+            trained_at=trained_at, recorded_at=_mtime_utc(p), torch_threads=rec.get("torch_threads"),
+            load_at_end=rec.get("load_at_end")))
+        configs[tag] = cfg
+        runs_meta[tag] = dict(trained_at=trained_at, json_written_at=_mtime_utc(p), train_wall_s=rec["train_wall_s"],
+                              eval_wall_s=eval_wall, load_at_end=rec.get("load_at_end"),
+                              torch_threads=rec.get("torch_threads"))
+        wall += float(rec["train_wall_s"]) + eval_wall
+    folder = results_root() / "pusht_recipe_sweep"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "runs.json").write_text(json.dumps(rows, indent=1))
+    config = dict(profile="book", runs=configs,
+                  evaluation=dict(sampler="ddim", keys="eval_ddim<steps>_<episodes>", max_steps=300,
+                                  seeds="100000 + i (pusht.evaluate.EVAL_SEED_START)", weights="EMA", n_workers=1))
+    torch.set_num_threads(1)  # the provenance's machine entry: the runs used 1 torch thread each
+    try:
+        artifacts = str(out.resolve().relative_to(Path(__file__).resolve().parents[1]))
+    except ValueError:
+        artifacts = str(out)
+    prov = write_provenance(
+        "pusht_recipe_sweep", config, TRAIN_MODULES, wall,
+        note=("the runs were made at commit c67ac0d..de0151f era source (the working tree that became de0151f), "
+              "on the 2-core machine under load 2-4 (two training/eval processes side by side, nice, 1 torch "
+              "thread); 'source_hash' and 'commit' above are those of the source when --record was run, which has "
+              "changed since (see source_hash_at_de0151f and each run's own times in 'runs'). wall_s is the sum of "
+              "the runs' training and evaluation times (two ran in parallel), not elapsed time."),
+        source_hash_at_de0151f=_source_hash_at("de0151f", TRAIN_MODULES),
+        script="benchmarks/pusht_recipe_sweep.py", artifacts=artifacts, runs=runs_meta,
+        missing_runs=missing, skipped_runs_config_mismatch=skipped,
+        random_policy_baseline="not measured by this script")
+    print(f"wrote {folder / 'runs.json'} ({len(rows)} runs) and {prov}"
+          + (f"; missing: {missing}" if missing else "") + (f"; skipped (config mismatch): {skipped}" if skipped else ""))
+    return 0
+
+
 def run_one(name: str, out: Path, episodes: int, inference_steps: int, seed: int = 0) -> dict:
     from bkediff_minimal.pusht.evaluate import PushTEvalConfig, evaluate
     from bkediff_minimal.pusht.policy import DiffusionPolicy, policy_factory
-    from bkediff_minimal.pusht.train import PolicyTrainConfig, load_demonstrations, per_mode_error, train_policy
+    from bkediff_minimal.pusht.train import load_demonstrations, per_mode_error, train_policy
 
-    tag = name if seed == 0 else f"{name}-s{seed}"  # one JSON and one run folder per (run, seed)
+    tag = run_tag(name, seed)  # one JSON and one run folder per (run, seed)
     path = out / f"{tag}.json"
     rec = json.loads(path.read_text()) if path.exists() else {}
-    cfg = PolicyTrainConfig.for_profile("book", seed=seed, **RUNS[name])
+    cfg = run_config(name, seed)
     if rec.get("config") != json.loads(cfg.to_json()):
         rec = {}
     data = load_demonstrations(cfg.dataset)
@@ -143,12 +322,20 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seeds", default="0", help="comma list of training seeds (default 0)")
     ap.add_argument("--table", action="store_true", help="only print the table of finished runs")
+    ap.add_argument("--check", action="store_true", help="only say, for every defined run, whether its JSON's "
+                    "config equals the config built now (kept) or it would be (re)trained; trains nothing")
+    ap.add_argument("--record", action="store_true", help="only write results/pusht_recipe_sweep/runs.json and "
+                    "provenance.json from the finished run JSONs; trains nothing")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     if a.table:
         print(table(out))
         return 0
+    if a.check:
+        return 1 if check(out) else 0
+    if a.record:
+        return record(out)
     torch.set_num_threads(a.threads)
     names = []
     for tok in a.runs.split(","):

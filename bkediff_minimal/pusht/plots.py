@@ -1,0 +1,210 @@
+"""Figures of the PushT chapters (11, 12), drawn from a study dict (`study_report.collect` or `recorded_study`).
+
+Every function takes the study (units with 'arm', 'seed', 'train', 'eval', 'diag') and returns a matplotlib
+figure; the chapters call them and explain them. Colours are fixed per arm so the figures read together.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+ARM_COLORS = {"white-mse": "#1f77b4", "colored-mse": "#2ca02c", "colored-cm": "#d62728", "colored-cm-xi": "#9467bd",
+              "colored-mixed0.15": "#8c564b", "colored-mixed0.25": "#e377c2", "colored-mixed0.5": "#ff7f0e",
+              "colored-mixed0.75": "#bcbd22", "colored-mixed0.85": "#17becf"}
+
+
+def _color(arm: str) -> str:
+    return ARM_COLORS.get(arm, "#7f7f7f")
+
+
+def _arms(study: dict) -> list[str]:
+    return list(dict.fromkeys(u["arm"] for u in study["units"]))
+
+
+def training_curves(study: dict, arms=None, figsize=(12, 3.6)):
+    """Three panels per epoch: each arm's own training loss, its own validation loss, and the fair comparison (the
+    noise-MSE of the EMA weights on one fixed validation draw). One line per seed (P8, P9)."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=figsize)
+    arms = arms or _arms(study)
+    for u in study["units"]:
+        if u["arm"] not in arms:
+            continue
+        h = u["train"]["history"]
+        samples = np.asarray(h["step"], float) * u["train"]["config"]["batch_size"] / 1e6 \
+            if "config" in u["train"] else np.asarray(h["step"], float)
+        lab = u["arm"] if u["seed"] == min(v["seed"] for v in study["units"] if v["arm"] == u["arm"]) else None
+        for ax, key in zip(axes, ("train_loss", "val_loss", "ema_val_mse")):
+            ax.semilogy(samples, h[key], color=_color(u["arm"]), lw=1.2, alpha=0.85, label=lab)
+    titles = ("training loss (each arm's own loss)", "validation loss (own loss, raw weights)",
+              "fair: validation noise-MSE (EMA, same draw)")
+    for ax, t in zip(axes, titles):
+        ax.set_title(t, fontsize=9)
+        ax.set_xlabel("training samples (millions)" if "config" in study["units"][0]["train"] else "step")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def scores(study: dict, sampler: str | None = None, key: str = "score", ax=None, random_score: float | None = None):
+    """Bar per arm: mean over seeds of `key` (score or success_rate), each seed a dot (the inference rewards per
+    arm of the paper's figure)."""
+    import matplotlib.pyplot as plt
+
+    s = sampler or study["sampler"]
+    arms = _arms(study)
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(max(5, 0.8 * len(arms) + 2), 3.4))
+    else:
+        fig = ax.figure
+    for i, arm in enumerate(arms):
+        vals = [u["eval"][s][key] for u in study["units"] if u["arm"] == arm]
+        ax.bar(i, np.mean(vals), color=_color(arm), alpha=0.6)
+        ax.plot(np.full(len(vals), i) + np.linspace(-0.12, 0.12, len(vals)), vals, "o", color="k", ms=4)
+    if random_score is not None:
+        ax.axhline(random_score, color="gray", ls="--", lw=1, label=f"random policy ({random_score:.2f})")
+        ax.legend(fontsize=8)
+    ax.set_xticks(range(len(arms)), arms, rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel({"score": "score (mean max reward)", "success_rate": "success rate"}.get(key, key))
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"{key} per arm, sampler {s} (bars: mean over seeds; dots: seeds)", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def success_curves(study: dict, arms=None, sampler: str | None = None, ax=None, score_steps: int | None = None):
+    """Fraction of episodes solved by step t, mean over seeds (band: min-max over seeds) (P10, P11)."""
+    import matplotlib.pyplot as plt
+
+    s = sampler or study["sampler"]
+    arms = arms or _arms(study)
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    else:
+        fig = ax.figure
+    for arm in arms:
+        cs = np.array([u["eval"][s]["success_curve"] for u in study["units"] if u["arm"] == arm], float)
+        if not len(cs):
+            continue
+        t = np.arange(1, cs.shape[1] + 1)
+        ax.plot(t, cs.mean(0), color=_color(arm), label=f"{arm} ({len(cs)} seeds)")
+        if len(cs) > 1:
+            ax.fill_between(t, cs.min(0), cs.max(0), color=_color(arm), alpha=0.15)
+    ss = score_steps or study.get("score_steps")
+    if ss:
+        ax.axvline(ss, color="gray", ls=":", lw=1)
+    ax.set_xlabel("env step")
+    ax.set_ylabel("fraction of episodes solved")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def residual_along_rollouts(study: dict, arms, key: str = "rev_call", episodes: dict | None = None,
+                            action_horizon: int = 8, nrows: int = 2, ncols: int = 3, sharey: bool = True):
+    """Grid of panels, one per arm: the per-call residual along the rollout (mean over episodes and seeds, band
+    25-75%), against the env step of the call (the paper's 2 x 3 grid over alpha, P2-P7, P16).
+
+    `episodes` maps '<unit>/<key>' to (N episodes, M calls) arrays (``episodes.npz`` of the recorded study, or
+    the live units' diag.npz gathered by `study_report.unit_arrays`)."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.6 * ncols, 2.6 * nrows), sharey=sharey, squeeze=False)
+    for ax, arm in zip(axes.flat, arms):
+        rows = [episodes[f"{u['name']}/{key}"] for u in study["units"] if u["arm"] == arm
+                and f"{u['name']}/{key}" in episodes]
+        if not rows:
+            ax.set_title(f"{arm}: not run", fontsize=9)
+            continue
+        M = max(r.shape[1] for r in rows)
+        R = np.concatenate([np.pad(r.astype(float), ((0, 0), (0, M - r.shape[1])), constant_values=np.nan)
+                            for r in rows])
+        k = np.arange(M) * action_horizon
+        with np.errstate(all="ignore"):
+            med, lo, hi = np.nanmean(R, 0), np.nanpercentile(R, 25, 0), np.nanpercentile(R, 75, 0)
+        n_alive = np.isfinite(R).sum(0)
+        ok = n_alive >= max(3, 0.1 * len(R))
+        ax.plot(k[ok], med[ok], color=_color(arm))
+        ax.fill_between(k[ok], lo[ok], hi[ok], color=_color(arm), alpha=0.2)
+        ax.set_title(f"{arm}: mean {np.nanmean(R):.3f}", fontsize=9)
+        ax.set_xlabel("env step of the call")
+        ax.grid(alpha=0.3)
+    for ax in axes[:, 0]:
+        ax.set_ylabel({"rev_call": r"$\Vert R_{rev}\Vert_H$", "drift_call": "inter-step drift"}.get(key, key))
+    for ax in list(axes.flat)[len(arms):]:
+        ax.axis("off")
+    fig.tight_layout()
+    return fig
+
+
+def residual_vs_alpha(alphas, stats: dict, keys=("rev_mean", "rev_cm_mean"), labels=None, ax=None):
+    """Mean residual of each alpha (P7): `stats[key][alpha]` = `study_report.arm_metric` dicts; error bars: sd over
+    seeds, or the episode s.e. for single-seed arms."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(5.6, 3.4))
+    else:
+        fig = ax.figure
+    for j, key in enumerate(keys):
+        m = np.array([stats[key][a]["mean"] for a in alphas])
+        e = np.array([stats[key][a]["sd"] if stats[key][a]["n"] > 1 else stats[key][a]["se"] for a in alphas])
+        ax.errorbar(alphas, m, yerr=e, fmt="o-", capsize=3, label=(labels or keys)[j])
+    ax.set_xlabel(r"$\alpha$ (0: MSE, 1: Cameron-Martin)")
+    ax.set_ylabel("mean residual along rollouts")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def failure_predictor(study: dict, key: str = "rev_episode", sampler: str | None = None, thresholds=(0.10, 0.15),
+                      ax=None):
+    """Each rollout's mean residual against its max reward, coloured by arm, with the paper's thresholds (P12)."""
+    import matplotlib.pyplot as plt
+
+    s = sampler or study["sampler"]
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6.0, 3.8))
+    else:
+        fig = ax.figure
+    for arm in _arms(study):
+        x = np.concatenate([np.asarray(u["diag"][key], float) for u in study["units"] if u["arm"] == arm])
+        y = np.concatenate([np.asarray(u["eval"][s]["max_reward"], float) for u in study["units"] if u["arm"] == arm])
+        ax.scatter(x, y, s=9, alpha=0.6, color=_color(arm), label=arm)
+    for t in thresholds:
+        ax.axvline(t, color="gray", ls="--", lw=1)
+    ax.axhline(0.5, color="gray", ls=":", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("rollout's mean residual (log)")
+    ax.set_ylabel("max reward of the rollout")
+    ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    return fig
+
+
+def score_vs_compute(runs: list[dict], ax=None, random_score: float | None = None):
+    """Recipe sweep: score on the evaluated episodes against training TFLOP, one marker per run (label = name)."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    else:
+        fig = ax.figure
+    for r in runs:
+        if r.get("score") is None:
+            continue
+        arm = r.get("arm", "white-mse")
+        ax.plot(r["train_tflop"], r["score"], "o" if arm == "white-mse" else "s", color=_color(arm), ms=6)
+        ax.annotate(r["name"], (r["train_tflop"], r["score"]), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    if random_score is not None:
+        ax.axhline(random_score, color="gray", ls="--", lw=1, label="random policy")
+        ax.legend(fontsize=8)
+    ax.set_xscale("log")
+    ax.set_xlabel("training compute (TFLOP, forward + backward)")
+    ax.set_ylabel("score")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
