@@ -1,0 +1,149 @@
+"""The PushT study: unit pipeline, plan runner with locks, summaries, claims and the recorded result."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bkediff_minimal import report
+from bkediff_minimal.pusht import study, study_report
+from bkediff_minimal.pusht.evaluate import PushTEvalConfig, evaluate
+from bkediff_minimal.pusht.policy import DiffusionPolicy, policy_factory
+from bkediff_minimal.pusht.study import PushTStudyConfig
+
+
+def test_parse_sampler_and_unit():
+    assert study.parse_sampler("ddpm100") == dict(sampler="ddpm", num_inference_steps=100, ddim_eta=0.0)
+    assert study.parse_sampler("ddim10-eta1") == dict(sampler="ddim", num_inference_steps=10, ddim_eta=1.0)
+    assert study.parse_sampler("ddim20-eta0.5")["ddim_eta"] == 0.5
+    for bad in ("ddim", "ddpm100-eta1", "ddim10-eta2", "euler10"):
+        with pytest.raises(ValueError, match="sampler"):
+            study.parse_sampler(bad)
+    assert study.parse_unit("colored-mixed0.25:3") == ("colored-mixed0.25", 3)
+    for bad in ("white-mse", "white-mse:x", "purple-mse:0"):
+        with pytest.raises(ValueError):
+            study.parse_unit(bad)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="score_steps"):
+        PushTStudyConfig.for_profile("ci", score_steps=100, max_steps=24)
+    with pytest.raises(ValueError, match="samplers"):
+        PushTStudyConfig.for_profile("ci", samplers=())
+    with pytest.raises(ValueError):
+        PushTStudyConfig.for_profile("ci", plan=("white-mse",))
+    full = PushTStudyConfig.for_profile("full")
+    # the issue's minimum: >= 3 seeds of white-MSE and colored-CM, >= 1 of every other arm, mixed alphas listed
+    seeds = {a: sum(1 for u in full.plan if study.parse_unit(u)[0] == a) for a in full.arms}
+    assert seeds["white-mse"] >= 3 and seeds["colored-cm"] >= 3 and seeds["colored-mse"] >= 1
+    assert all(seeds[f"colored-mixed{a}"] >= 1 for a in study.MIXED_ALPHAS)
+    assert len(set(full.plan)) == len(full.plan)
+
+
+def test_episode_metrics_truncates_to_protocol():
+    rewards = np.full((3, 10), np.nan)
+    rewards[0, :10] = np.linspace(0, 0.9, 10)  # never succeeds, best reward late
+    rewards[1, :4] = [0.1, 0.5, 0.9, 1.0]  # succeeds at step 4
+    rewards[2, :8] = [0.2] * 7 + [1.0]  # succeeds at step 8, after the protocol's 6 steps
+    ev = dict(rewards=rewards, success_step=np.array([-1, 4, 8]))
+    m = study.episode_metrics(ev, score_steps=6)
+    np.testing.assert_allclose(m["max_reward"], [0.5, 1.0, 0.2])
+    assert m["success"].tolist() == [False, True, False]
+    assert m["score_long"] == pytest.approx((0.9 + 1.0 + 1.0) / 3)
+    assert m["success_rate_long"] == pytest.approx(2 / 3)
+
+
+def test_claim_lock(tmp_path):
+    w = tmp_path / "unit"
+    assert study._claim(w)
+    assert not study._claim(w)  # held by this (live) process
+    study._release(w)
+    assert study._claim(w)
+    # a lock left by a process that is gone is taken over
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    owner = json.loads((w / "lock" / "owner.json").read_text())
+    owner["pid"] = int(dead.stdout)
+    (w / "lock" / "owner.json").write_text(json.dumps(owner))
+    assert study._claim(w)
+    study._release(w)
+
+
+@pytest.fixture(scope="module")
+def ci_study(tmp_path_factory):
+    root = tmp_path_factory.mktemp("study")
+    cfg = PushTStudyConfig.for_profile("ci")
+    n = study.run_plan(cfg, root, log=lambda s: None)
+    return cfg, root, n
+
+
+def test_run_plan_finishes_and_resumes(ci_study):
+    cfg, root, n = ci_study
+    assert n == len(cfg.plan)
+    assert study.run_plan(cfg, root, log=lambda s: None) == 0  # everything done: nothing to redo
+    assert [r["state"] for r in study.plan_status(cfg, root)] == ["done"] * len(cfg.plan)
+    for u in cfg.plan:
+        w = root / study.unit_name(*study.parse_unit(u))
+        for f in ("policy.pt", "train.json", "diag.json", "diag.npz", "done", *(f"eval_{s}.npz" for s in cfg.samplers)):
+            assert (w / f).exists(), f
+        d = study.load_unit(w)
+        ev = d["eval"][cfg.samplers[0]]
+        assert len(ev["max_reward"]) == cfg.n_episodes
+        assert 0.0 <= ev["score"] <= ev["score_long"] <= 1.0
+        assert len(d["diag"]["rev_episode"]) == cfg.n_episodes
+        assert np.all(np.asarray(d["diag"]["rev_episode"]) >= 0)
+        t = d["train"]
+        assert t["samples"] == t["config"]["steps"] * t["config"]["batch_size"]
+        assert 0 < t["fraction_of_peak"] < 1.5 and t["flops_per_sample"] > 0
+
+
+def test_collect_and_claims(ci_study):
+    cfg, root, _ = ci_study
+    s = study_report.collect(cfg, root)
+    assert s["complete"] and len(s["units"]) == len(cfg.plan)
+    table = study_report.arm_table(s)
+    assert [r["arm"] for r in table] == ["white-mse", "colored-cm"]
+    st = table[0]["score"]
+    assert st["n"] == 1 and st["se_over"] == "episodes" and np.isfinite(st["se"])
+    cl = study_report.claims(s)
+    ids = [c["id"] for c in cl]
+    assert {"P1", "P8", "P9", "P10", "P11", "P12"} <= set(ids)
+    assert not {"P2", "P7", "P16"} & set(ids)  # no mixed arms in this plan: not answerable, so not claimed
+    for c in cl:
+        assert c["status"] in report.STATUSES
+    assert "|" in study_report.format_arm_table(s)
+
+
+def test_record_round_trip(ci_study, tmp_path, monkeypatch):
+    cfg, root, _ = ci_study
+    monkeypatch.setenv("BKEDIFF_RESULTS", str(tmp_path / "results"))
+    msg = study_report.record(cfg, root, profile="ci")
+    assert "2/2 units" in msg
+    out = tmp_path / "results" / "pusht"
+    for f in ("summary.json", "curves.json", "episodes.npz", "provenance.json", "weights/white-mse.pt",
+              "weights/colored-cm.pt", "claims/P1.json"):
+        assert (out / f).exists(), f
+    rec = study_report.recorded_study()
+    live = study_report.collect(cfg, root)
+    for a, b in zip(study_report.arm_table(rec), study_report.arm_table(live)):
+        assert a["arm"] == b["arm"] and a["score"]["mean"] == pytest.approx(b["score"]["mean"])
+        assert a["rev_mean"]["mean"] == pytest.approx(b["rev_mean"]["mean"])
+    assert [c["id"] for c in study_report.claims(rec)] == [c["id"] for c in study_report.claims(live)]
+    # the shipped weights load with the Python API and reproduce their recorded episode rewards
+    w = rec["weights"]["white-mse"]
+    path = out / w["file"]
+    pol = DiffusionPolicy.load(path)
+    assert pol.predict_action(np.full((2, 5), 256.0)).shape == (8, 2)
+    sp = study.parse_sampler(w["sampler"])
+    res = evaluate(policy_factory(path, sp["sampler"], sp["num_inference_steps"], sp["ddim_eta"]),
+                   PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.score_steps, n_workers=1))
+    unit = next(u for u in rec["units"] if u["name"] == w["unit"])
+    np.testing.assert_allclose(res["max_reward"], unit["eval"][w["sampler"]]["max_reward"], atol=1e-5)
+
+
+def test_record_refuses_empty(tmp_path):
+    with pytest.raises(ValueError, match="no finished unit"):
+        study_report.record(PushTStudyConfig.for_profile("ci"), tmp_path, profile="ci")
