@@ -208,3 +208,33 @@ def score_vs_compute(runs: list[dict], ax=None, random_score: float | None = Non
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
+
+
+def reward_curves(study: dict, arms, episodes: dict, ax=None):
+    """Mean reward along the rollout per env step, per arm (an episode that ended keeps its last reward): the
+    paper's "inference rewards" figure for the training losses."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    else:
+        fig = ax.figure
+    for arm in arms:
+        rows = [np.asarray(episodes[f"{u['name']}/rewards"], float) for u in study["units"]
+                if u["arm"] == arm and f"{u['name']}/rewards" in episodes]
+        if not rows:
+            continue
+        R = np.concatenate(rows)
+        for r in R:  # forward-fill after the end of the episode (success ends it at reward 1)
+            last = np.where(np.isfinite(r))[0]
+            if len(last):
+                r[last[-1] + 1:] = r[last[-1]]
+        t = np.arange(1, R.shape[1] + 1)
+        ax.plot(t, np.nanmean(R, 0), color=_color(arm), label=f"{arm} ({len(rows)} seeds)")
+    ax.set_xlabel("env step")
+    ax.set_ylabel("mean reward")
+    ax.set_ylim(0, 1.02)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig

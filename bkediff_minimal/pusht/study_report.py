@@ -412,6 +412,7 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
         ev = np.load(w / f"eval_{S}.npz")
         arrays[f"{n}/drift_call"] = ev["drift"].astype(np.float32)
         arrays[f"{n}/rewards"] = ev["rewards"].astype(np.float16)
+        arrays[f"{n}/jerk_episode"] = action_jerk(ev["actions"], ev["length"]).astype(np.float32)
     best_states = {}
     (out / "weights").mkdir(exist_ok=True)
     weights = {}
@@ -520,13 +521,30 @@ def recorded_study() -> dict | None:
 
 
 def unit_arrays(study: dict) -> dict[str, np.ndarray]:
-    """'<unit>/rev_call' and '<unit>/drift_call' (episodes x calls) of a live study, read from its unit folders
-    (the recorded study carries them in 'episodes')."""
+    """Per-unit arrays of a live study read from its unit folders: '<unit>/rev_call', '<unit>/drift_call' (episodes
+    x calls), '<unit>/rewards' (episodes x steps, NaN after the end) and '<unit>/jerk_episode'; the recorded study
+    carries the same keys in 'episodes'."""
     if "episodes" in study:
         return study["episodes"]
     out = {}
     for u in study["units"]:
         w = Path(u["dir"])
+        ev = np.load(w / f"eval_{study['sampler']}.npz")
         out[f"{u['name']}/rev_call"] = np.load(w / "diag.npz")["rev"]
-        out[f"{u['name']}/drift_call"] = np.load(w / f"eval_{study['sampler']}.npz")["drift"]
+        out[f"{u['name']}/drift_call"] = ev["drift"]
+        out[f"{u['name']}/rewards"] = ev["rewards"]
+        out[f"{u['name']}/jerk_episode"] = action_jerk(ev["actions"], ev["length"])
+    return out
+
+
+def action_jerk(actions: np.ndarray, lengths) -> np.ndarray:
+    """Mean squared second difference of the executed actions per episode, ||a_{k+1} - 2 a_k + a_{k-1}||^2 (env
+    units^2): how jittery the commanded targets are (the paper attributes MSE's failures to high-frequency
+    oscillation). `actions` (N, T, 2), NaN-padded after each episode's `lengths`."""
+    actions = np.asarray(actions, float)
+    out = np.full(len(actions), np.nan)
+    for i, L in enumerate(np.asarray(lengths, int)):
+        a = actions[i, :L]
+        if len(a) >= 3:
+            out[i] = float(np.mean(np.sum((a[2:] - 2 * a[1:-1] + a[:-2]) ** 2, axis=-1)))
     return out
