@@ -132,7 +132,8 @@ def residual_along_rollouts(study: dict, arms, key: str = "rev_call", episodes: 
         ax.set_xlabel("env step of the call")
         ax.grid(alpha=0.3)
     for ax in axes[:, 0]:
-        ax.set_ylabel({"rev_call": r"$\Vert R_{rev}\Vert_H$", "drift_call": "inter-step drift"}.get(key, key))
+        ax.set_ylabel({"rev_call": r"$\Vert R_{rev}\Vert_H$", "drift_call": "inter-step drift",
+                       "rev_cm_call": r"$\Vert L^{-1}R_{rev}\Vert$"}.get(key, key))
     for ax in list(axes.flat)[len(arms):]:
         ax.axis("off")
     fig.tight_layout()

@@ -409,6 +409,7 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
             arrays[f"{n}/{k}_episode"] = np.asarray(u["diag"][f"{k}_episode"], np.float32)
         d = np.load(w / "diag.npz")
         arrays[f"{n}/rev_call"] = d["rev"].astype(np.float32)
+        arrays[f"{n}/rev_cm_call"] = d["rev_cm"].astype(np.float32)
         ev = np.load(w / f"eval_{S}.npz")
         arrays[f"{n}/drift_call"] = ev["drift"].astype(np.float32)
         arrays[f"{n}/rewards"] = ev["rewards"].astype(np.float16)
@@ -530,7 +531,9 @@ def unit_arrays(study: dict) -> dict[str, np.ndarray]:
     for u in study["units"]:
         w = Path(u["dir"])
         ev = np.load(w / f"eval_{study['sampler']}.npz")
-        out[f"{u['name']}/rev_call"] = np.load(w / "diag.npz")["rev"]
+        d = np.load(w / "diag.npz")
+        out[f"{u['name']}/rev_call"] = d["rev"]
+        out[f"{u['name']}/rev_cm_call"] = d["rev_cm"]
         out[f"{u['name']}/drift_call"] = ev["drift"]
         out[f"{u['name']}/rewards"] = ev["rewards"]
         out[f"{u['name']}/jerk_episode"] = action_jerk(ev["actions"], ev["length"])
