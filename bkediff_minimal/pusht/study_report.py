@@ -551,3 +551,18 @@ def action_jerk(actions: np.ndarray, lengths) -> np.ndarray:
         if len(a) >= 3:
             out[i] = float(np.mean(np.sum((a[2:] - 2 * a[1:-1] + a[:-2]) ** 2, axis=-1)))
     return out
+
+
+def live_study(cfg: PushTStudyConfig, show_progress: bool = False) -> dict:
+    """The study of `cfg`'s plan run live through the artifact cache (`study.run_unit_cached`), as a `collect`-like
+    dict: what a chapter trains in its own build (cached after the first)."""
+    from .study import run_unit_cached
+
+    units = []
+    for unit in cfg.plan:
+        arm, seed = parse_unit(unit)
+        u = run_unit_cached(cfg, arm, seed, show_progress=show_progress)
+        u.update(name=unit_name(arm, seed), arm=arm, seed=seed)
+        units.append(u)
+    return {"units": units, "planned": list(cfg.plan), "complete": True, "sampler": cfg.samplers[0],
+            "samplers": list(cfg.samplers), "score_steps": cfg.score_steps, "max_steps": cfg.max_steps}
