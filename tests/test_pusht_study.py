@@ -147,3 +147,38 @@ def test_record_round_trip(ci_study, tmp_path, monkeypatch):
 def test_record_refuses_empty(tmp_path):
     with pytest.raises(ValueError, match="no finished unit"):
         study_report.record(PushTStudyConfig.for_profile("ci"), tmp_path, profile="ci")
+
+
+def test_action_jerk_closed_form():
+    k = np.arange(10, dtype=float)
+    lin = np.stack([3 * k, -k], -1)[None]  # constant velocity: zero second difference
+    quad = np.stack([k ** 2, k ** 2], -1)[None]  # second difference (2, 2): squared norm 8
+    padded = np.concatenate([quad, np.full((1, 5, 2), np.nan)], axis=1)
+    np.testing.assert_allclose(study_report.action_jerk(lin, [10]), [0.0], atol=1e-12)
+    np.testing.assert_allclose(study_report.action_jerk(padded, [10]), [8.0])
+    assert np.isnan(study_report.action_jerk(quad, [2])[0])  # too short for a second difference
+
+
+def test_unit_arrays_and_figures(ci_study):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bkediff_minimal.pusht import plots
+
+    cfg, root, _ = ci_study
+    s = study_report.collect(cfg, root)
+    arr = study_report.unit_arrays(s)
+    for u in s["units"]:
+        for k in ("rev_call", "rev_cm_call", "drift_call", "rewards", "jerk_episode"):
+            assert len(arr[f"{u['name']}/{k}"]) == cfg.n_episodes
+    arms = [u["arm"] for u in s["units"]]
+    figs = [plots.training_curves(s), plots.scores(s, random_score=0.1), plots.success_curves(s),
+            plots.residual_along_rollouts(s, arms, episodes=arr, nrows=1, ncols=2),
+            plots.reward_curves(s, arms, arr), plots.failure_predictor(s),
+            plots.residual_vs_alpha([0.0, 1.0], {"rev_mean": {0.0: study_report.arm_metric(s, arms[0], "rev_mean"),
+                                                              1.0: study_report.arm_metric(s, arms[1], "rev_mean")}},
+                                    keys=("rev_mean",))]
+    assert all(len(f.axes) >= 1 for f in figs)
+    plt.close("all")
