@@ -142,6 +142,8 @@ def _diff(a: dict, b: dict) -> tuple[float, float]:
 def _pm(st: dict, d: int = 3) -> str:
     if st["n"] > 1:
         return f"{st['mean']:.{d}f} ± {st['sd']:.{d}f} (sd over {st['n']} seeds)"
+    if not np.isfinite(st["se"]):
+        return f"{st['mean']:.{d}f} (1 seed)"
     return f"{st['mean']:.{d}f} (1 seed, episode s.e. {st['se']:.{d}f})"
 
 
@@ -296,27 +298,36 @@ def claims(study: dict) -> list[dict]:
             note="Rule: reproduced if the advantage grows most, and positively, in the last window (steps 300-400)."))
 
     if study["units"]:  # -------------------------------------------------------------------- P12
-        rr, fail = [], []
-        for u in study["units"]:
-            rr.extend(u["diag"]["rev_episode"])
-            fail.extend((~np.asarray(u["eval"][S]["success"], bool)).tolist())
-        rr, fail = np.asarray(rr, float), np.asarray(fail, bool)
         from .diagnostics import auroc
 
+        rr, fail, within = [], [], []
+        for arm in dict.fromkeys(u["arm"] for u in study["units"]):
+            r_a = np.concatenate([np.asarray(u["diag"]["rev_episode"], float) for u in arm_units(study, arm)])
+            f_a = np.concatenate([~np.asarray(u["eval"][S]["success"], bool) for u in arm_units(study, arm)])
+            rr.append(r_a)
+            fail.append(f_a)
+            a_arm = auroc(r_a, f_a)
+            if np.isfinite(a_arm):
+                within.append((a_arm, len(r_a)))
+        rr, fail = np.concatenate(rr), np.concatenate(fail)
         a = auroc(rr, fail)
+        a_within = (sum(x * n for x, n in within) / sum(n for _, n in within)) if within else float("nan")
         hi, lo = rr > 0.15, rr < 0.10
         q_hi = float(np.mean(fail[hi])) if hi.any() else float("nan")
         q_lo = float(np.mean(~fail[lo])) if lo.any() else float("nan")
-        lit = (hi.any() and q_hi == 1.0) and (lo.any() and q_lo > 0.9)
-        status = "reproduced" if (lit and a >= 0.8) else ("partly" if a >= 0.65 else "not reproduced")
-        out.append(dict(id="P12", measured=f"{len(rr)} rollouts of all arms: AUROC of the mean residual for failure "
-                        f"{a:.2f}; residual > 0.15: {hi.sum()} rollouts, {q_hi:.2f} fail; < 0.10: {lo.sum()} rollouts, "
-                        f"{q_lo:.2f} succeed", value={"auroc": a, "n": int(len(rr)), "fail_above": q_hi,
-                                                       "succeed_below": q_lo},
+        lit = bool(hi.any() and q_hi == 1.0 and lo.any() and q_lo > 0.9)
+        status = ("reproduced" if (lit and a_within >= 0.8) else
+                  "partly" if (np.isfinite(a_within) and a_within >= 0.65) else "not reproduced")
+        out.append(dict(id="P12", measured=f"{len(rr)} rollouts: AUROC of the rollout's mean residual for failure "
+                        f"within arms {a_within:.2f} ({len(within)} arms with both outcomes), pooled over arms {a:.2f}; "
+                        f"residual > 0.15: {hi.sum()} rollouts, {q_hi:.2f} fail; < 0.10: {lo.sum()} rollouts, "
+                        f"{q_lo:.2f} succeed", value={"auroc_within": a_within, "auroc_pooled": a, "n": int(len(rr)),
+                                                       "fail_above": q_hi, "succeed_below": q_lo},
                         status=status, seeds=_seeds_str(study, list(dict.fromkeys(u["arm"] for u in study["units"]))),
                         note="'Fail' = no success within the 300-step protocol. Rule: reproduced if the paper's "
-                             "thresholds hold on our residual scale and AUROC >= 0.8; partly if AUROC >= 0.65. The "
-                             "thresholds depend on the residual's undefined normalization (P2)."))
+                             "thresholds hold on our residual scale and the within-arm AUROC (the pooled one also "
+                             "ranks arms) is >= 0.8; partly if >= 0.65. The thresholds depend on the residual's "
+                             "undefined normalization (P2)."))
 
     if has(MSE_ARM, CM_ARM) and any(has(ALPHA_ARMS[a]) for a in (0.5, 0.75)):  # ---------- P13
         m, c = arm_metric(study, MSE_ARM, "score"), arm_metric(study, CM_ARM, "score")
