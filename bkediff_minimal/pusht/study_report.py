@@ -5,7 +5,9 @@ seed spread of every headline metric, `claims` turns a collected study into clai
 status and note from the numbers, by the rules written next to each claim), and `record` writes the recorded
 result: ``summary.json`` (arms and units), ``curves.json`` (training histories and success curves),
 ``episodes.npz`` (per-episode traces), the EMA weights of the best seed of the white-MSE, colored-CM and
-colored-CM-xi arms (``weights/<arm>.pt``), ``provenance.json`` and ``claims/<id>.json``. Only the study command
+colored-CM-xi arms (``weights/<arm>.pt``), ``provenance.json`` and ``claims/<id>.json``. A unit folder may hold
+a ``note.txt`` (what a reader must know about that unit, e.g. an interruption that inflates its wall time); the
+record carries it. Only the study command
 (``python -m bkediff_minimal pusht-study --record``) calls `record`.
 
 Uncertainty: an arm's spread is the standard deviation over its seeds; with one seed we fall back on the standard
@@ -398,7 +400,9 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
                                                        "wall_s", "n_episodes")} for s, e in u["eval"].items()},
                           diag={k: v for k, v in u["diag"].items() if not k.endswith("_episode")},
                           source_hash=u["done"]["source_hash"], source_current=u["done"]["source_hash"] == current,
-                          finished=u["done"]["finished"]))
+                          finished=u["done"]["finished"],
+                          note=(Path(u["dir"]) / "note.txt").read_text().strip()
+                          if (Path(u["dir"]) / "note.txt").exists() else ""))
     summary = dict(config=json.loads(cfg.to_json()), profile=profile, planned=study["planned"],
                    finished=[u["name"] for u in study["units"]], complete=study["complete"], sampler=S,
                    arms=arm_table(study), units=units, arm_table_markdown=format_arm_table(study))
@@ -525,7 +529,7 @@ def recorded_study() -> dict | None:
         diag = dict(u["diag"], **{f"{k}_episode": ep[f"{n}/{k}_episode"].astype(float).tolist()
                                    for k in ("rev", "rev_cm", "fwd", "drift")})
         units.append(dict(name=n, arm=u["arm"], seed=u["seed"], train=train, eval=evals, diag=diag,
-                          done={"source_hash": u["source_hash"], "finished": u["finished"]}))
+                          done={"source_hash": u["source_hash"], "finished": u["finished"]}, note=u.get("note", "")))
     return {"units": units, "planned": rec["planned"], "complete": rec["complete"], "sampler": S,
             "samplers": rec["config"]["samplers"], "score_steps": ss, "max_steps": rec["config"]["max_steps"],
             "episodes": ep, "summary": rec, "provenance": rec["provenance"], "weights": rec["weights"],
