@@ -4,11 +4,11 @@
 seed spread of every headline metric, `claims` turns a collected study into claim records (measured value,
 status and note from the numbers, by the rules written next to each claim), and `record` writes the recorded
 result: ``summary.json`` (arms and units), ``curves.json`` (training histories and success curves),
-``episodes.npz`` (per-episode traces), the EMA weights of the best seed of the white-MSE, colored-CM and
-colored-CM-xi arms (``weights/<arm>.pt``), ``provenance.json`` and ``claims/<id>.json``. A unit folder may hold
-a ``note.txt`` (what a reader must know about that unit, e.g. an interruption that inflates its wall time); the
-record carries it. Only the study command
-(``python -m bkediff_minimal pusht-study --record``) calls `record`.
+``episodes.npz`` (per-episode traces), the EMA weights of the best seed of the white-MSE, colored-CM,
+colored-CM-xi and colored-MSE arms (``weights/<arm>.pt``), ``provenance.json`` and ``claims/<id>.json``. A unit
+folder may hold a ``note.txt`` (what a reader must know about that unit, e.g. an interruption that inflates its
+wall time); the record carries it. Only the study command (``python -m bkediff_minimal pusht-study --record``)
+calls `record`.
 
 Uncertainty: an arm's spread is the standard deviation over its seeds; with one seed we fall back on the standard
 error over its 50 episodes (stated as such). Two arms differ "clearly" when their mean difference exceeds twice the
@@ -338,7 +338,7 @@ def claims(study: dict) -> list[dict]:
         frac = {a: (p["mean"] - m["mean"]) / gain if abs(gain) > 1e-9 else float("nan") for a, p in parts.items()}
         _, se = _diff(c, m)
         if gain <= 2 * se:
-            status = "ill-defined in the paper" if gain <= 0 else "not reproduced"
+            status = "not reproduced"  # the premise (a CM gain over MSE) does not hold here
             why = (f"CM's own improvement over MSE ({gain:+.3f} ± {se:.3f}) is not significant here, so a fraction "
                    "of it is not measurable.")
         else:
@@ -369,7 +369,7 @@ def _val_variability(study: dict, arm: str) -> float:
 
 # ---------------------------------------------------------------------------------------------- record
 def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str = "full",
-           weights_arms=(MSE_ARM, CM_ARM, CM_XI_ARM), max_weight_mb: float = 5.0) -> str:
+           weights_arms=(MSE_ARM, CM_ARM, CM_XI_ARM, ZERO_ALPHA_ARM), max_weight_mb: float = 5.0) -> str:
     """Write the finished units of the study as the recorded result ``results/pusht/`` (see module docstring).
 
     May run before the plan is complete: the summary lists planned and finished units, and the claims are those
