@@ -182,3 +182,18 @@ def test_unit_arrays_and_figures(ci_study):
                                     keys=("rev_mean",))]
     assert all(len(f.axes) >= 1 for f in figs)
     plt.close("all")
+
+
+def test_failure_auroc_and_difference(ci_study):
+    from bkediff_minimal.pusht.diagnostics import auroc
+
+    cfg, root, _ = ci_study
+    s = study_report.collect(cfg, root)
+    fa = study_report.failure_auroc(s, "rev")
+    assert set(fa["per_arm"]) == {"white-mse", "colored-cm"}
+    assert len(fa["scores"]) == len(fa["failed"]) == cfg.n_episodes * len(cfg.plan)
+    np.testing.assert_equal(fa["pooled"], auroc(fa["scores"], fa["failed"]))
+    d, se = study_report.arm_difference(s, "white-mse", "colored-cm")
+    m = {a: study_report.arm_metric(s, a, "score") for a in ("white-mse", "colored-cm")}
+    assert d == pytest.approx(m["white-mse"]["mean"] - m["colored-cm"]["mean"])
+    assert se == pytest.approx(np.hypot(m["white-mse"]["se"], m["colored-cm"]["se"]))

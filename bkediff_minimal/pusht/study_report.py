@@ -141,6 +141,34 @@ def _diff(a: dict, b: dict) -> tuple[float, float]:
     return a["mean"] - b["mean"], math.sqrt(a["se"] ** 2 + b["se"] ** 2)
 
 
+def arm_difference(study: dict, a: str, b: str, key: str = "score") -> tuple[float, float]:
+    """(mean of arm `a` - mean of arm `b`, its standard error) for one metric (see `arm_metric`)."""
+    return _diff(arm_metric(study, a, key), arm_metric(study, b, key))
+
+
+def failure_auroc(study: dict, key: str = "rev") -> dict:
+    """AUROC of each rollout's mean `key` ('rev', 'rev_cm', 'fwd', 'drift') as a score for failure (no success
+    within the protocol): per arm ({arm: (auroc, n rollouts, n failures)}; NaN when an arm has one outcome only),
+    'within' (the per-arm AUROCs averaged with weights n over arms with both outcomes) and 'pooled' (all rollouts
+    together, which also ranks arms against each other)."""
+    from .diagnostics import auroc
+
+    S = study["sampler"]
+    per, scores, fails = {}, [], []
+    for arm in dict.fromkeys(u["arm"] for u in study["units"]):
+        us = arm_units(study, arm)
+        sc = np.concatenate([np.asarray(u["diag"][f"{key}_episode"], float) for u in us])
+        fl = np.concatenate([~np.asarray(u["eval"][S]["success"], bool) for u in us])
+        per[arm] = (auroc(sc, fl), len(fl), int(fl.sum()))
+        scores.append(sc)
+        fails.append(fl)
+    ok = [(a, n) for a, n, _ in per.values() if np.isfinite(a)]
+    within = sum(a * n for a, n in ok) / sum(n for _, n in ok) if ok else float("nan")
+    sc, fl = (np.concatenate(scores), np.concatenate(fails)) if scores else (np.zeros(0), np.zeros(0, bool))
+    return {"per_arm": per, "within": float(within), "n_arms_within": len(ok),
+            "pooled": auroc(sc, fl) if len(sc) else float("nan"), "scores": sc, "failed": fl}
+
+
 def _pm(st: dict, d: int = 3) -> str:
     if st["n"] > 1:
         return f"{st['mean']:.{d}f} ± {st['sd']:.{d}f} (sd over {st['n']} seeds)"
@@ -300,20 +328,8 @@ def claims(study: dict) -> list[dict]:
             note="Rule: reproduced if the advantage grows most, and positively, in the last window (steps 300-400)."))
 
     if study["units"]:  # -------------------------------------------------------------------- P12
-        from .diagnostics import auroc
-
-        rr, fail, within = [], [], []
-        for arm in dict.fromkeys(u["arm"] for u in study["units"]):
-            r_a = np.concatenate([np.asarray(u["diag"]["rev_episode"], float) for u in arm_units(study, arm)])
-            f_a = np.concatenate([~np.asarray(u["eval"][S]["success"], bool) for u in arm_units(study, arm)])
-            rr.append(r_a)
-            fail.append(f_a)
-            a_arm = auroc(r_a, f_a)
-            if np.isfinite(a_arm):
-                within.append((a_arm, len(r_a)))
-        rr, fail = np.concatenate(rr), np.concatenate(fail)
-        a = auroc(rr, fail)
-        a_within = (sum(x * n for x, n in within) / sum(n for _, n in within)) if within else float("nan")
+        fa = failure_auroc(study, "rev")
+        rr, fail, a, a_within = fa["scores"], fa["failed"], fa["pooled"], fa["within"]
         hi, lo = rr > 0.15, rr < 0.10
         q_hi = float(np.mean(fail[hi])) if hi.any() else float("nan")
         q_lo = float(np.mean(~fail[lo])) if lo.any() else float("nan")
@@ -321,7 +337,7 @@ def claims(study: dict) -> list[dict]:
         status = ("reproduced" if (lit and a_within >= 0.8) else
                   "partly" if (np.isfinite(a_within) and a_within >= 0.65) else "not reproduced")
         out.append(dict(id="P12", measured=f"{len(rr)} rollouts: AUROC of the rollout's mean residual for failure "
-                        f"within arms {a_within:.2f} ({len(within)} arms with both outcomes), pooled over arms {a:.2f}; "
+                        f"within arms {a_within:.2f} ({fa['n_arms_within']} arms with both outcomes), pooled over arms {a:.2f}; "
                         f"residual > 0.15: {hi.sum()} rollouts, {q_hi:.2f} fail; < 0.10: {lo.sum()} rollouts, "
                         f"{q_lo:.2f} succeed", value={"auroc_within": a_within, "auroc_pooled": a, "n": int(len(rr)),
                                                        "fail_above": q_hi, "succeed_below": q_lo},
