@@ -27,21 +27,10 @@ from bkediff_minimal.diffusion import NoiseSchedule, q_sample
 from bkediff_minimal.losses import mse_loss
 from bkediff_minimal.nets import ConditionalUnet1D, count_parameters
 from bkediff_minimal.noise import WhiteNoise
+from bkediff_minimal.pusht.study import matmul_peak_gflops
 from bkediff_minimal.pusht.train import ema_update
 
 WIDTHS = [((16, 32, 64), 16), ((32, 64, 128), 32), ((64, 128, 256), 64)]
-
-
-def matmul_peak_gflops(n: int = 1024, repeats: int = 5) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b  # warm-up
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(4):
-            a @ b
-        best = min(best, (time.perf_counter() - t0) / 4)
-    return 2 * n**3 / best / 1e9
 
 
 def flops_per_sample(model: torch.nn.Module, batch: int = 32) -> float:
