@@ -55,3 +55,26 @@ except ModuleNotFoundError as e:  # policy code absent from this copy
         raise
     _POLICY_COMMANDS = {}
 COMMANDS.update(_POLICY_COMMANDS)
+
+
+def _switch_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", default=None, help="profile of the SwitchStudyConfig (default: BKEDIFF_PROFILE)")
+    p.add_argument("--record", action="store_true", help="write results/pusht_switch/ (the recorded run)")
+
+
+def _switch_run(args: argparse.Namespace) -> int:
+    from .error_analysis import SwitchStudyConfig, record_switch_study, switch_study, switch_table
+
+    cfg = SwitchStudyConfig.for_profile(args.profile)
+    print(cfg.describe(args.profile))
+    if args.record:
+        print(f"recorded in {record_switch_study(cfg, profile=SwitchStudyConfig.resolve_profile(args.profile))}")
+    for r in switch_table(switch_study(cfg)):
+        print(f"{r['early']:>12s} for t >= {r['switch_t']:2d} ({r['n_early']} steps), then {r['late']:12s}: "
+              f"score {r['score']:.3f}, success {r['success_rate']:.2f}; vs pure {r['late']} "
+              f"{r['diff_vs_late']:+.3f} ± {r['diff_se']:.3f}")
+    return 0
+
+
+COMMANDS["pusht-switch"] = ("closed-loop scores of samplers that switch denoisers between diffusion steps",
+                            _switch_args, _switch_run)

@@ -1,0 +1,298 @@
+"""Where a policy's denoiser errs: the error per diffusion step, and samplers that switch denoisers between steps.
+
+Two policies trained on the same data with the same colored noise (colored-MSE and the literal colored-CM arm)
+can have nearly the same noise-prediction error on held-out windows *averaged over the training steps* t ~ U{0..N-1}
+and very different closed-loop scores. The average hides where the errors sit: the noise error is largest at small
+t (where eta is hard to infer from x_t and barely matters), while what the sampler builds the chunk from is the
+clean-chunk estimate
+
+    x0_hat = (x_t - sqrt(1 - abar_t) eta_hat) / sqrt(abar_t)                    (DDPM, Ho et al. 2020, eq. 15)
+
+whose error is sqrt((1 - abar_t) / abar_t) times the noise error: large at the first (noisiest) steps of the
+chain. `error_by_step` measures both errors at each step the sampler visits, per eigenmode of the Matérn Gram K
+(the Cameron-Martin loss weights mode k by 1 / lambda_k, so it spends the least effort on the top modes, which
+carry the chunk's shape). `SwitchedPolicy` is the interventional test: one denoiser for the early steps, another
+for the late ones, evaluated in closed loop.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar, Sequence
+
+import numpy as np
+import torch
+
+from ..diffusion import ddim_timesteps, predict_x0, q_sample
+from ..experiments.config import ExperimentConfig
+from ..kernels import matern_gram, time_grid
+from ..paths import results_root
+from .policy import DiffusionPolicy, PushTWindowDataset, load_policy
+from .train import PolicyTrainConfig, load_demonstrations, split_episodes, validation_draw
+
+
+def eigenbasis(pred_horizon: int, length_scale: float, nu: float = 1.5, variance: float = 1.0):
+    """Eigenvalues (descending) and eigenvectors (columns) of the Matérn Gram K on t_i = i / (t_p - 1)."""
+    K = matern_gram(time_grid(pred_horizon), nu=nu, length_scale=length_scale, variance=variance)
+    lam, U = np.linalg.eigh(K)
+    order = np.argsort(lam)[::-1]
+    return lam[order], U[:, order]
+
+
+@torch.no_grad()
+def error_by_step(policy: DiffusionPolicy, cfg: PolicyTrainConfig, steps: Sequence[int] | None = None,
+                  data: dict | None = None, seed: int = 1, n_windows: int | None = None) -> dict:
+    """Noise and clean-chunk errors of `policy` on the validation windows of `cfg`, at each diffusion step in `steps`.
+
+    At every step t the same validation windows x0 (normalized, `train.validation_draw`) are noised with a fresh
+    draw of the policy's own noise (generator seeded with `seed`), x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) eta,
+    and the policy predicts eta_hat. Returned (arrays of shape (n_steps,) unless noted):
+
+    - 'steps': the steps (default: the 10-step DDIM sampler's, 90, 80, ..., 0);
+    - 'noise_mse': E |eta_hat - eta|^2 per entry;
+    - 'x0_mse': E |x0_hat - x0|^2 per entry, x0_hat clipped to [-1, 1] as the sampler does;
+    - 'x0_mode_mse' (n_steps, t_p): E <u_k, x0_hat - x0>^2 per eigenmode u_k of K (largest lambda first; mean
+      over windows and the 2 action channels), and 'x0_top3' / 'x0_rest': its mean over the top 3 / other modes;
+    - 'lam': the eigenvalues of K (the config's length scale; the same basis for white-noise policies).
+    """
+    data = load_demonstrations(cfg.dataset) if data is None else data
+    ends = np.asarray(data["episode_ends"])
+    _, val_eps = split_episodes(len(ends), cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
+    val_ds = PushTWindowDataset(data["states"], data["actions"], ends, val_eps, obs_horizon=cfg.obs_horizon,
+                                pred_horizon=cfg.pred_horizon, action_horizon=cfg.action_horizon)
+    obs, x0, _, _ = validation_draw(cfg, policy, val_ds)
+    if n_windows is not None:
+        if n_windows < 1:
+            raise ValueError(f"n_windows must be >= 1, got {n_windows}")
+        obs, x0 = obs[:n_windows], x0[:n_windows]
+    N = policy.schedule.num_train_timesteps
+    steps = ddim_timesteps(policy.schedule, 10) if steps is None else [int(s) for s in steps]
+    bad = [s for s in steps if not 0 <= s < N]
+    if bad:
+        raise ValueError(f"steps must lie in [0, {N - 1}] (num_train_timesteps = {N}), got {bad}")
+    lam, U = eigenbasis(cfg.pred_horizon, policy.spec.length_scale, policy.spec.nu, policy.spec.variance)
+    U = torch.as_tensor(U, dtype=torch.float32)
+    clip = policy.spec.clip_sample
+    g = torch.Generator().manual_seed(int(seed))
+    policy.eval()
+    noise_mse, x0_mse, modes = [], [], []
+    for t in steps:
+        tt = torch.full((len(x0),), t, dtype=torch.long)
+        eta = policy.noise.sample(x0.shape, generator=g)
+        xt, _ = q_sample(x0, tt, policy.noise, policy.schedule, eta=eta)
+        eh = torch.cat([policy.eps(xt[i:i + 512], tt[i:i + 512], obs[i:i + 512]) for i in range(0, len(x0), 512)])
+        x0h = predict_x0(xt, eh, t, policy.schedule)
+        x0h = x0h.clamp(-clip, clip) if clip else x0h
+        e = x0h - x0
+        noise_mse.append(float(((eh - eta) ** 2).mean()))
+        x0_mse.append(float((e ** 2).mean()))
+        modes.append((torch.einsum("tk,btc->bkc", U, e) ** 2).mean((0, 2)).numpy())
+    modes = np.asarray(modes)
+    return dict(steps=np.asarray(steps), noise_mse=np.asarray(noise_mse), x0_mse=np.asarray(x0_mse),
+                x0_mode_mse=modes, x0_top3=modes[:, :3].mean(1), x0_rest=modes[:, 3:].mean(1), lam=lam)
+
+
+class SwitchedPolicy(DiffusionPolicy):
+    """A policy whose sampler uses `early`'s denoiser at the steps t >= `switch_t` and `late`'s below.
+
+    Both policies must share the noise (so the chain's x_T and reverse noise are right for both), the horizons and
+    the normalizers (so x_t means the same chunk to both); the sampler settings are `late`'s. Everything else
+    (predict_action, reset, the evaluator protocol) is DiffusionPolicy's.
+    """
+
+    def __init__(self, early: DiffusionPolicy, late: DiffusionPolicy, switch_t: int):
+        super().__init__(late.spec)
+        N = late.spec.num_train_timesteps
+        if not 0 <= int(switch_t) <= N:
+            raise ValueError(f"switch_t must lie in [0, {N}] (num_train_timesteps), got {switch_t}")
+        keys = ("noise", "length_scale", "variance", "nu", "obs_horizon", "pred_horizon", "action_horizon",
+                "num_train_timesteps")
+        diff = [k for k in keys if getattr(early.spec, k) != getattr(late.spec, k)]
+        if diff:
+            raise ValueError("early and late policies must share " + ", ".join(
+                f"{k} (early {getattr(early.spec, k)!r} vs late {getattr(late.spec, k)!r})" for k in diff))
+        for name in ("obs_normalizer", "action_normalizer"):
+            a, b = getattr(early, name), getattr(late, name)
+            if not (torch.equal(a.lo, b.lo) and torch.equal(a.hi, b.hi)):
+                raise ValueError(f"early and late policies have different {name} ranges (trained on other data)")
+        # the sampler reads only the normalizers and the noise of this wrapper; the denoisers are early's and late's
+        self.obs_normalizer.load_state_dict(late.obs_normalizer.state_dict())
+        self.action_normalizer.load_state_dict(late.action_normalizer.state_dict())
+        self.model = None
+        self.early, self.late, self.switch_t = early.eval(), late.eval(), int(switch_t)
+
+    def eps(self, x: torch.Tensor, t: torch.Tensor, obs_norm: torch.Tensor) -> torch.Tensor:
+        hi = t >= self.switch_t
+        if bool(hi.all()):
+            return self.early.eps(x, t, obs_norm)
+        out = self.late.eps(x, t, obs_norm)
+        if bool(hi.any()):
+            out[hi] = self.early.eps(x[hi], t[hi], obs_norm[hi])
+        return out
+
+    def extra_repr(self) -> str:
+        return f"switch_t={self.switch_t} (early for t >= switch_t)"
+
+
+def _load_switched(early_path: str, late_path: str, switch_t: int, sampler, num_inference_steps, ddim_eta):
+    early = load_policy(early_path, sampler, num_inference_steps, ddim_eta)
+    late = load_policy(late_path, sampler, num_inference_steps, ddim_eta)
+    return SwitchedPolicy(early, late, switch_t)
+
+
+def switched_factory(early_path, late_path, switch_t: int, sampler: str | None = None,
+                     num_inference_steps: int | None = None, ddim_eta: float | None = None):
+    """A picklable zero-argument factory of `SwitchedPolicy` from two policy files (for `evaluate.evaluate`)."""
+    return functools.partial(_load_switched, str(early_path), str(late_path), int(switch_t), sampler,
+                             num_inference_steps, ddim_eta)
+
+
+# ------------------------------------------------------------------------------------- the switch study
+@dataclass(frozen=True)
+class SwitchStudyConfig(ExperimentConfig):
+    """Closed-loop scores of switched samplers between two shipped policies (`results/pusht/weights/`).
+
+    For each switch step s in `switch_steps` two policies are evaluated: `arm_a` for t >= s then `arm_b` ('a->b'),
+    and the reverse ('b->a'), with the study's evaluation protocol (the same seeds, `n_episodes` episodes scored
+    over `max_steps` steps, the headline sampler). The pure arms are the recorded study's own episodes of the shipped
+    weights (the same seeds and sampler; a test checks that re-evaluating shipped weights reproduces them).
+    """
+
+    arm_a: str = "colored-cm"
+    arm_b: str = "colored-mse"
+    switch_steps: tuple = (20, 10)
+    n_episodes: int = 50
+    max_steps: int = 300
+    sampler: str = "ddim10-eta1"
+    n_workers: int = 2
+    SIZES: ClassVar[dict] = {"ci": dict(switch_steps=(10,), n_episodes=2, max_steps=24),
+                             "book": {}, "full": dict(switch_steps=(80, 60, 40, 30, 20, 10)), "paper": {}}
+
+    def __post_init__(self):
+        if not self.switch_steps:
+            raise ValueError("switch_steps must name at least one step")
+        if not 1 <= self.n_episodes <= 10_000:
+            raise ValueError(f"n_episodes must lie in [1, 10000], got {self.n_episodes}")
+
+
+def _file_sha(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def switch_study(cfg: SwitchStudyConfig, weights_dir: str | Path | None = None) -> dict:
+    """Run (through the artifact cache, keyed also on the weight files' hashes) every switched sampler of `cfg`.
+
+    Returns {'runs': [{'order': 'a->b' | 'b->a', 'early', 'late', 'switch_t', 'score', 'success_rate',
+    'max_reward' (n_episodes,)}], 'config'}. `weights_dir` defaults to the recorded study's weights.
+    """
+    from ..experiments.artifacts import cached
+    from .evaluate import PushTEvalConfig, evaluate
+    from .study import parse_sampler
+
+    wdir = Path(weights_dir) if weights_dir is not None else results_root() / "pusht" / "weights"
+    paths = {a: wdir / f"{a}.pt" for a in (cfg.arm_a, cfg.arm_b)}
+    for a, p in paths.items():
+        if not p.exists():
+            raise FileNotFoundError(f"no shipped weights for arm {a!r} at {p} (record the PushT study first)")
+    sp = parse_sampler(cfg.sampler)
+    key = {"config": json.loads(cfg.to_json()), "weights": {a: _file_sha(p) for a, p in paths.items()}}
+
+    def compute(work: Path) -> dict:
+        runs, arrays = [], {}
+        for s in cfg.switch_steps:
+            for order, (e, l) in (("a->b", (cfg.arm_a, cfg.arm_b)), ("b->a", (cfg.arm_b, cfg.arm_a))):
+                r = evaluate(switched_factory(paths[e], paths[l], s, sp["sampler"], sp["num_inference_steps"],
+                                              sp["ddim_eta"]),
+                             PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, n_workers=cfg.n_workers),
+                             desc=f"{e} for t >= {s}, then {l}")
+                runs.append(dict(order=order, early=e, late=l, switch_t=int(s), score=float(r["mean_score"]),
+                                 success_rate=float(r["success_rate"])))
+                arrays[f"{order}/{s}/max_reward"] = np.asarray(r["max_reward"], float)
+        return {"runs": runs, **arrays}
+
+    res = cached("pusht_switch_study", key, SWITCH_MODULES, compute)
+    for r in res["runs"]:
+        r["max_reward"] = np.asarray(res[f"{r['order']}/{r['switch_t']}/max_reward"])
+    return {"runs": res["runs"], "config": cfg, "weights": key["weights"], "wall_s": res["_meta"]["wall_s"]}
+
+
+SWITCH_EXPERIMENT = "pusht_switch"
+SWITCH_MODULES = [__name__, "bkediff_minimal.pusht.policy", "bkediff_minimal.pusht.evaluate",
+                  "bkediff_minimal.diffusion", "bkediff_minimal.pusht.env"]
+
+
+def record_switch_study(cfg: SwitchStudyConfig, profile: str = "full") -> Path:
+    """Run `switch_study(cfg)` and write ``results/pusht_switch/`` (runs.json with per-episode rewards, provenance
+    naming the weight files' hashes); returns the folder."""
+    from ..experiments.recorded import write_provenance
+
+    res = switch_study(cfg)
+    out = results_root() / SWITCH_EXPERIMENT
+    out.mkdir(parents=True, exist_ok=True)
+    runs = [dict(r, max_reward=np.asarray(r["max_reward"]).tolist()) for r in res["runs"]]
+    (out / "runs.json").write_text(json.dumps({"profile": profile, "config": json.loads(cfg.to_json()),
+                                               "weights": res["weights"], "runs": runs}, indent=1))
+    write_provenance(SWITCH_EXPERIMENT, cfg, SWITCH_MODULES, res["wall_s"], profile=profile, weights=res["weights"])
+    return out
+
+
+def recorded_switch_study() -> dict | None:
+    """The recorded switch study as `switch_study` returns it (plus 'stale': the shipped weights changed since), or
+    None if none is recorded."""
+    p = results_root() / SWITCH_EXPERIMENT / "runs.json"
+    if not p.exists():
+        return None
+    d = json.loads(p.read_text())
+    cfg = SwitchStudyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["config"].items()})
+    wdir = results_root() / "pusht" / "weights"
+    now = {a: _file_sha(wdir / f"{a}.pt") for a in d["weights"] if (wdir / f"{a}.pt").exists()}
+    runs = [dict(r, max_reward=np.asarray(r["max_reward"], float)) for r in d["runs"]]
+    return {"runs": runs, "config": cfg, "weights": d["weights"], "stale": now != d["weights"],
+            "profile": d["profile"]}
+
+
+def paired_difference(a, b) -> tuple[float, float]:
+    """Mean and standard error of the per-episode difference a - b (the same evaluation seeds in both)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.ndim != 1 or a.shape != b.shape or len(a) < 2:
+        raise ValueError(f"need two equal-length 1-D arrays of >= 2 episodes, got shapes {a.shape}, {b.shape}")
+    d = a - b
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d)))
+
+
+def pure_rewards(arm: str, recorded: dict | None = None) -> np.ndarray:
+    """Per-episode max reward of the shipped weights of `arm` in the recorded study (the same seeds as `evaluate`)."""
+    from .study_report import recorded_study
+
+    rec = recorded_study() if recorded is None else recorded
+    if rec is None or arm not in rec["weights"]:
+        raise FileNotFoundError(f"no recorded PushT study with shipped weights for arm {arm!r}")
+    w = rec["weights"][arm]
+    unit = next(u for u in rec["units"] if u["name"] == w["unit"])
+    return np.asarray(unit["eval"][w["sampler"]]["max_reward"], float)
+
+
+def switch_table(res: dict, recorded: dict | None = None, num_inference_steps: int = 10) -> list[dict]:
+    """Rows of the switch study with the pure arms as end points: for each order and switch step, the number of
+    sampler steps given to the early denoiser, score, success rate and the paired difference to the pure late arm."""
+    from ..diffusion import NoiseSchedule
+
+    from .study_report import recorded_study
+
+    cfg = res["config"]
+    rec = recorded_study() if recorded is None else recorded
+    steps = ddim_timesteps(NoiseSchedule(100), num_inference_steps)
+    pure = {a: pure_rewards(a, rec) for a in (cfg.arm_a, cfg.arm_b)}
+    # the recorded episodes are comparable only under the same protocol (the ci profile runs short episodes)
+    same = rec is not None and rec["score_steps"] == cfg.max_steps and rec["sampler"] == cfg.sampler
+    rows = []
+    for r in res["runs"]:
+        n = len(r["max_reward"])
+        ref = pure[r["late"]][:n]
+        d, se = paired_difference(r["max_reward"], ref) if (same and n >= 2) else (float("nan"), float("nan"))
+        rows.append(dict(r, n_early=sum(t >= r["switch_t"] for t in steps), diff_vs_late=d, diff_se=se,
+                         late_score=float(ref.mean()) if same else float("nan")))
+    return rows

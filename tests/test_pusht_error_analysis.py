@@ -1,0 +1,114 @@
+"""Tests of `pusht.error_analysis`: the error per diffusion step and the switched sampler.
+
+Independent truths: Parseval in the orthonormal eigenbasis of K (mode errors average to the plain error); the
+exact linear relation x0_hat - x0 = -sqrt((1 - abar_t)/abar_t) (eta_hat - eta) when nothing is clipped; the two
+wrapped denoisers themselves (the switched policy must return exactly one of them, step by step); a real
+closed-loop episode; the paired standard error by hand.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from bkediff_minimal.pusht import error_analysis as ea
+from bkediff_minimal.pusht.evaluate import PushTEvalConfig, evaluate
+from bkediff_minimal.pusht.policy import DiffusionPolicy
+from bkediff_minimal.pusht.train import PolicyTrainConfig
+
+
+def _policy(arm="colored-mse", seed=0, **spec_kw):
+    torch.manual_seed(seed)
+    spec = PolicyTrainConfig.for_profile("ci", arm=arm).policy_spec()
+    spec = dataclasses.replace(spec, **spec_kw) if spec_kw else spec
+    rng = np.random.default_rng(0)  # normalizer ranges covering the workspace
+    states = np.c_[rng.uniform(0, 512, (64, 4)), rng.uniform(0, 2 * np.pi, 64)]
+    return DiffusionPolicy(spec).fit_normalizers(states, rng.uniform(0, 512, (64, 2)))
+
+
+def test_eigenbasis_is_orthonormal_and_sorted():
+    lam, U = ea.eigenbasis(16, 0.3)
+    assert np.all(np.diff(lam) <= 0) and lam[-1] > 0
+    np.testing.assert_allclose(U.T @ U, np.eye(16), atol=1e-10)
+
+
+@pytest.mark.parametrize("arm", ["white-mse", "colored-cm"])
+def test_error_by_step_parseval_and_exact_scaling(arm):
+    cfg = PolicyTrainConfig.for_profile("ci", arm=arm)
+    p = _policy(arm, clip_sample=0.0)  # no clipping: x0 error is an exact multiple of the noise error
+    r = ea.error_by_step(p, cfg, steps=[90, 50, 10, 0])
+    assert list(r["steps"]) == [90, 50, 10, 0]
+    np.testing.assert_allclose(r["x0_mode_mse"].mean(1), r["x0_mse"], rtol=1e-5)  # Parseval
+    ab = p.schedule.alphas_cumprod.numpy()[r["steps"]]
+    np.testing.assert_allclose(r["x0_mse"], (1 - ab) / ab * r["noise_mse"], rtol=1e-4)
+    np.testing.assert_allclose(r["x0_top3"], r["x0_mode_mse"][:, :3].mean(1))
+    # the default steps are the 10-step DDIM sampler's; the draw is reproducible
+    d = ea.error_by_step(p, cfg, n_windows=16)
+    assert list(d["steps"]) == list(range(90, -1, -10))
+    np.testing.assert_array_equal(d["noise_mse"], ea.error_by_step(p, cfg, n_windows=16)["noise_mse"])
+
+
+def test_error_by_step_rejects_bad_arguments():
+    cfg = PolicyTrainConfig.for_profile("ci")
+    p = _policy()
+    with pytest.raises(ValueError, match=r"steps must lie in \[0, 99\]"):
+        ea.error_by_step(p, cfg, steps=[100])
+    with pytest.raises(ValueError, match="n_windows"):
+        ea.error_by_step(p, cfg, n_windows=0)
+
+
+def test_switched_policy_uses_each_denoiser_on_its_steps():
+    a, b = _policy(seed=1), _policy(seed=2)
+    sw = ea.SwitchedPolicy(a, b, switch_t=40)
+    x = torch.randn(6, 16, 2)
+    obs = torch.randn(6, 2, 5)
+    t = torch.tensor([0, 39, 40, 41, 90, 10])
+    with torch.no_grad():
+        out = sw.eps(x, t, obs)
+        ea_, eb = a.eps(x, t, obs), b.eps(x, t, obs)
+    hi = (t >= 40)[:, None, None]
+    torch.testing.assert_close(out, torch.where(hi, ea_, eb), rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(ea_, eb)  # the two denoisers differ, so the test can tell them apart
+    # switch 0: early everywhere, i.e. the same samples as the early policy itself
+    s0 = ea.SwitchedPolicy(a, b, switch_t=0)
+    h = np.full((2, 5), 256.0)
+    np.testing.assert_allclose(s0.predict_action(h, generator=torch.Generator().manual_seed(3)),
+                               a.predict_action(h, generator=torch.Generator().manual_seed(3)), atol=1e-6)
+
+
+def test_switched_policy_refuses_incompatible_pairs():
+    a = _policy("colored-mse")
+    with pytest.raises(ValueError, match="noise"):
+        ea.SwitchedPolicy(a, _policy("white-mse"), 10)
+    c = _policy("colored-cm")
+    c.action_normalizer.hi.add_(1.0)
+    with pytest.raises(ValueError, match="action_normalizer"):
+        ea.SwitchedPolicy(a, c, 10)
+    with pytest.raises(ValueError, match=r"switch_t must lie in \[0, 100\]"):
+        ea.SwitchedPolicy(a, _policy("colored-cm"), 101)
+
+
+def test_switched_factory_runs_closed_loop(tmp_path):
+    pa, pb = _policy(seed=1).save(tmp_path / "a.pt"), _policy(seed=2).save(tmp_path / "b.pt")
+    f = ea.switched_factory(pa, pb, 50, "ddim", 3, 1.0)
+    r = evaluate(f, PushTEvalConfig(n_episodes=1, max_steps=16, n_workers=1))
+    assert r["max_reward"].shape == (1,) and 0.0 <= r["mean_score"] <= 1.0
+    sw = f()
+    assert sw.spec.num_inference_steps == 3 and sw.spec.ddim_eta == 1.0 and sw.switch_t == 50
+
+
+def test_paired_difference_by_hand():
+    a, b = np.array([0.9, 0.5, 1.0, 0.2]), np.array([0.8, 0.6, 0.7, 0.2])
+    d = a - b
+    m, se = ea.paired_difference(a, b)
+    assert m == pytest.approx(d.mean()) and se == pytest.approx(np.std(d, ddof=1) / 2)
+    with pytest.raises(ValueError, match="equal-length"):
+        ea.paired_difference(a, b[:3])
+
+
+def test_switch_config_validates():
+    with pytest.raises(ValueError, match="switch_steps"):
+        ea.SwitchStudyConfig(switch_steps=())
+    assert ea.SwitchStudyConfig.for_profile("full").switch_steps[0] == 80
