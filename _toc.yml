@@ -15,6 +15,7 @@ parts:
       - file: book/10_pusht_benchmark
       - file: book/11_pusht_training
       - file: book/12_pusht_residual
+      - file: book/13_pusht_cm_failure
   - caption: Manufacturing
     chapters:
       - file: book/20_conwip_line

@@ -112,3 +112,29 @@ def test_switch_config_validates():
     with pytest.raises(ValueError, match="switch_steps"):
         ea.SwitchStudyConfig(switch_steps=())
     assert ea.SwitchStudyConfig.for_profile("full").switch_steps[0] == 80
+
+
+def test_denoiser_gap_zero_for_identical_denoisers():
+    cfg = PolicyTrainConfig.for_profile("ci", arm="colored-mse")
+    a, b = _policy(seed=1), _policy(seed=2)
+    same = ea.denoiser_gap(a, a, cfg, n_windows=8)
+    assert list(same["steps"]) == list(range(90, -1, -10))
+    for k in ("chain_top3", "chain_rest", "forward_top3", "forward_rest"):
+        np.testing.assert_allclose(same[k], 0.0, atol=1e-12)
+    diff = ea.denoiser_gap(a, b, cfg, n_windows=8)
+    assert np.all(diff["chain_top3"] > 0) and np.all(diff["forward_top3"] > 0)
+
+
+def _row(early, late, n_early, d_good, se=0.01, good="g"):
+    return dict(early=early, late=late, n_early=n_early, vs={good: (d_good, se)})
+
+
+def test_locate_damage_on_synthetic_rows():
+    # bad on the last 1 step: no harm; on the last 2: harm. bad on the first 8 steps: fine; on 9: harm.
+    rows = [_row("g", "b", 9, -0.001), _row("g", "b", 8, -0.2), _row("g", "b", 6, -0.3),
+            _row("b", "g", 2, 0.0), _row("b", "g", 8, -0.01), _row("b", "g", 9, -0.1)]
+    out = ea.locate_damage(rows, bad="b", good="g")
+    assert out["late_hurt"] == 2 and out["late_row"]["n_early"] == 8
+    assert out["early_ok"] == 8
+    none = ea.locate_damage([_row("g", "b", 9, 0.0)], bad="b", good="g")
+    assert none["late_hurt"] is None and none["early_ok"] == 0

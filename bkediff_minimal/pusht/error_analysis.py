@@ -276,10 +276,11 @@ def pure_rewards(arm: str, recorded: dict | None = None) -> np.ndarray:
 
 
 def switch_table(res: dict, recorded: dict | None = None, num_inference_steps: int = 10) -> list[dict]:
-    """Rows of the switch study with the pure arms as end points: for each order and switch step, the number of
-    sampler steps given to the early denoiser, score, success rate and the paired difference to the pure late arm."""
+    """Rows of the switch study with the pure arms as reference: for each order and switch step, the number of
+    sampler steps given to the early denoiser ('n_early'), score, success rate, and the paired difference (mean,
+    s.e.) to each pure arm alone, 'vs' = {arm: (d, se)}; 'diff_vs_late' / 'diff_se' repeat the one to the late arm.
+    Differences are NaN when the switch study's protocol is not the recorded study's (the ci profile)."""
     from ..diffusion import NoiseSchedule
-
     from .study_report import recorded_study
 
     cfg = res["config"]
@@ -288,11 +289,76 @@ def switch_table(res: dict, recorded: dict | None = None, num_inference_steps: i
     pure = {a: pure_rewards(a, rec) for a in (cfg.arm_a, cfg.arm_b)}
     # the recorded episodes are comparable only under the same protocol (the ci profile runs short episodes)
     same = rec is not None and rec["score_steps"] == cfg.max_steps and rec["sampler"] == cfg.sampler
+    nan = (float("nan"), float("nan"))
     rows = []
     for r in res["runs"]:
         n = len(r["max_reward"])
-        ref = pure[r["late"]][:n]
-        d, se = paired_difference(r["max_reward"], ref) if (same and n >= 2) else (float("nan"), float("nan"))
-        rows.append(dict(r, n_early=sum(t >= r["switch_t"] for t in steps), diff_vs_late=d, diff_se=se,
-                         late_score=float(ref.mean()) if same else float("nan")))
+        vs = {a: paired_difference(r["max_reward"], ref[:n]) if (same and n >= 2) else nan for a, ref in pure.items()}
+        rows.append(dict(r, n_early=sum(t >= r["switch_t"] for t in steps), vs=vs, diff_vs_late=vs[r["late"]][0],
+                         diff_se=vs[r["late"]][1],
+                         late_score=float(pure[r["late"]][:n].mean()) if same else float("nan")))
     return rows
+
+
+def locate_damage(rows: list[dict], bad: str, good: str, z: float = 2.0, n_steps: int = 10) -> dict:
+    """Where the `bad` denoiser costs score, from `switch_table` rows, relative to the `good` arm alone.
+
+    'late_hurt': the fewest final sampler steps given to `bad` (good denoiser before) that lower the score below
+    `good`'s by more than z s.e. (None if none does); 'early_ok': the most initial steps given to `bad` (good
+    denoiser after) whose score is not below `good`'s by more than z s.e. (0 if none); with the rows they come from.
+    """
+    late = sorted((r for r in rows if r["early"] == good and r["late"] == bad), key=lambda r: r["n_early"], reverse=True)
+    early = sorted((r for r in rows if r["early"] == bad and r["late"] == good), key=lambda r: r["n_early"])
+    def hurt(r):
+        d, se = r["vs"][good]
+        return d < -z * se
+    lh = next((r for r in late if hurt(r)), None)
+    ok = [r for r in early if not hurt(r)]
+    eo = max(ok, key=lambda r: r["n_early"]) if ok else None
+    return dict(late_hurt=None if lh is None else n_steps - lh["n_early"], late_row=lh,
+                early_ok=0 if eo is None else eo["n_early"], early_row=eo)
+
+
+@torch.no_grad()
+def denoiser_gap(a: DiffusionPolicy, b: DiffusionPolicy, cfg: PolicyTrainConfig, data: dict | None = None,
+                 n_windows: int = 512, seed: int = 0) -> dict:
+    """How differently two denoisers estimate the clean chunk on the chain's own states and on forward samples.
+
+    Policy `a`'s deterministic 10-step DDIM chain runs from validation observations (`cfg`'s split); at each of its
+    states x_t both denoisers give x0_hat, and the mean squared difference per mode of K is taken ('chain'). The
+    same at q(x_t | x0) samples of the demonstrated chunks ('forward'). Returns per step: 'steps', 'chain_top3',
+    'chain_rest', 'forward_top3', 'forward_rest' (mean over the top 3 / other modes).
+    """
+    data = load_demonstrations(cfg.dataset) if data is None else data
+    ends = np.asarray(data["episode_ends"])
+    _, val_eps = split_episodes(len(ends), cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
+    ds = PushTWindowDataset(data["states"], data["actions"], ends, val_eps, obs_horizon=cfg.obs_horizon,
+                            pred_horizon=cfg.pred_horizon, action_horizon=cfg.action_horizon)
+    idx = torch.randperm(len(ds), generator=torch.Generator().manual_seed(seed))[:n_windows]
+    obs = ds.obs[idx]
+    obs_n = a.obs_normalizer.normalize(obs)
+    x0 = a.action_normalizer.normalize(ds.action[idx])
+    lam, U = eigenbasis(cfg.pred_horizon, a.spec.length_scale, a.spec.nu, a.spec.variance)
+    U = torch.as_tensor(U, dtype=torch.float32)
+    clip = a.spec.clip_sample
+
+    def gap(xt, t):
+        tt = torch.full((len(xt),), int(t), dtype=torch.long)
+        ea_ = predict_x0(xt, a.eps(xt, tt, obs_n), int(t), a.schedule)
+        eb = predict_x0(xt, b.eps(xt, tt, obs_n), int(t), b.schedule)
+        if clip:
+            ea_, eb = ea_.clamp(-clip, clip), eb.clamp(-clip, clip)
+        m = (torch.einsum("tk,btc->bkc", U, ea_ - eb) ** 2).mean((0, 2)).numpy()
+        return m[:3].mean(), m[3:].mean()
+
+    res = {k: [] for k in ("chain_top3", "chain_rest", "forward_top3", "forward_rest")}
+    g = torch.Generator().manual_seed(seed + 1)
+    chain = a.sample(obs.numpy(), generator=torch.Generator().manual_seed(seed), sampler="ddim",
+                     num_inference_steps=10, return_chain=True)
+    for k, t in enumerate(chain["t"]):
+        c3, cr = gap(torch.as_tensor(chain["x"][k]), t)
+        xq, _ = q_sample(x0, torch.full((len(x0),), int(t), dtype=torch.long), a.noise, a.schedule, generator=g)
+        f3, fr = gap(xq, t)
+        for key, v in zip(res, (c3, cr, f3, fr)):
+            res[key].append(float(v))
+    return dict(steps=np.asarray(chain["t"]), **{k: np.asarray(v) for k, v in res.items()})

@@ -1,4 +1,4 @@
-"""Figures of the PushT chapters (11, 12), drawn from a study dict (`study_report.collect` or `recorded_study`).
+"""Figures of the PushT chapters (11, 12, 13), drawn from a study dict (`study_report.collect` or `recorded_study`).
 
 Every function takes the study (units with 'arm', 'seed', 'train', 'eval', 'diag') and returns a matplotlib
 figure; the chapters call them and explain them. Colours are fixed per arm so the figures read together.
@@ -237,5 +237,53 @@ def reward_curves(study: dict, arms, episodes: dict, ax=None):
     ax.set_ylim(0, 1.02)
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def error_by_step_figure(errors: dict):
+    """Two panels over the sampler's steps t (noisiest first): the noise-prediction MSE and the clean-chunk error
+    in the 3 smoothest modes of K, one line per policy; `errors` maps a label (an arm) to `error_by_step`'s dict."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
+    for arm, r in errors.items():
+        kw = dict(color=_color(arm), label=arm, marker="o", ms=3)
+        axes[0].semilogy(r["steps"], r["noise_mse"], **kw)
+        axes[1].semilogy(r["steps"], r["x0_top3"], **kw)
+        axes[2].semilogy(r["steps"], r["x0_rest"], **kw)
+    titles = (r"noise error $E|\hat\eta-\eta|^2$", r"clean-chunk error, top-3 modes of $K$",
+              r"clean-chunk error, other modes")
+    for ax, ti in zip(axes, titles):
+        ax.set_xlabel("diffusion step t (sampler runs right to left)")
+        ax.invert_xaxis()
+        ax.set_title(ti, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def switch_figure(rows: list[dict], pure: dict[str, float]):
+    """Closed-loop score of the switched samplers against the switch step s, one line per order ('A for t >= s,
+    then B'), with the pure arms' scores as horizontal lines; `rows` from `error_analysis.switch_table`."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    for order in dict.fromkeys(r["order"] for r in rows):
+        rr = sorted((r for r in rows if r["order"] == order), key=lambda r: r["switch_t"])
+        e, l = rr[0]["early"], rr[0]["late"]
+        s = [r["switch_t"] for r in rr]
+        se = [np.std(r["max_reward"], ddof=1) / np.sqrt(len(r["max_reward"])) for r in rr]
+        ax.errorbar(s, [r["score"] for r in rr], yerr=se, marker="o", capsize=3, color=_color(e),
+                    label=f"{e} for t >= s, then {l}")
+    for arm, v in pure.items():
+        ax.axhline(v, color=_color(arm), ls="--", lw=1, label=f"{arm} alone")
+    ax.set_xlabel("switch step s")
+    ax.set_ylabel("score (mean max reward)")
+    ax.set_ylim(0, 1.05)
+    ax.invert_xaxis()
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     return fig
