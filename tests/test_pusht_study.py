@@ -197,3 +197,9 @@ def test_failure_auroc_and_difference(ci_study):
     m = {a: study_report.arm_metric(s, a, "score") for a in ("white-mse", "colored-cm")}
     assert d == pytest.approx(m["white-mse"]["mean"] - m["colored-cm"]["mean"])
     assert se == pytest.approx(np.hypot(m["white-mse"]["se"], m["colored-cm"]["se"]))
+
+
+def test_missing_units_names_the_unfinished_ones():
+    st = {"units": [{"arm": "white-mse", "seed": 0}, {"arm": "colored-cm", "seed": 1}],
+          "planned": ["white-mse:0", "colored-cm:0", "colored-cm:1", "colored-cm-xi:2"]}
+    assert study_report.missing_units(st) == ["colored-cm:0", "colored-cm-xi:2"]

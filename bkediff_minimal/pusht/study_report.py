@@ -486,13 +486,20 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
     ids = []
     for c in claims(study):
         note = c["note"] + ("" if study["complete"] else
-                            f" Partial study: {len(study['units'])} of {len(study['planned'])} units finished.")
+                            f" Partial study: {len(study['units'])} of {len(study['planned'])} units finished "
+                            f"(not run: {', '.join(missing_units(study))}).")
         record_claim(c["id"], c["measured"], status=c["status"], note=note, value=_jsonable(c["value"]),
                      seeds=c["seeds"], modules=REPORT_MODULES, experiment=EXPERIMENT, profile=profile, recorded=True)
         ids.append(c["id"])
     return (f"recorded {len(study['units'])}/{len(study['planned'])} units to {out}: training {wall / 3600:.2f} h "
             f"({tflop:.0f} TFLOP), evaluation + diagnostics {eval_wall / 3600:.2f} h; weights "
             f"{sorted(weights)}; claims {ids}")
+
+
+def missing_units(study: dict) -> list[str]:
+    """Planned units ('arm:seed') of `study` that have not finished."""
+    have = {f"{u['arm']}:{u['seed']}" for u in study["units"]}
+    return [u for u in study["planned"] if u not in have]
 
 
 def _jsonable(v: Any) -> Any:
