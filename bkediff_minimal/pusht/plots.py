@@ -255,7 +255,7 @@ def error_by_step_figure(errors: dict):
     titles = (r"noise error $E|\hat\eta-\eta|^2$", r"clean-chunk error, top-3 modes of $K$",
               r"clean-chunk error, other modes")
     for ax, ti in zip(axes, titles):
-        ax.set_xlabel("diffusion step t (sampler runs right to left)")
+        ax.set_xlabel("diffusion step t (the sampler runs left to right)")
         ax.invert_xaxis()
         ax.set_title(ti, fontsize=10)
         ax.grid(alpha=0.3)
