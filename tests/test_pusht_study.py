@@ -203,3 +203,28 @@ def test_missing_units_names_the_unfinished_ones():
     st = {"units": [{"arm": "white-mse", "seed": 0}, {"arm": "colored-cm", "seed": 1}],
           "planned": ["white-mse:0", "colored-cm:0", "colored-cm:1", "colored-cm-xi:2"]}
     assert study_report.missing_units(st) == ["colored-cm:0", "colored-cm-xi:2"]
+
+
+def _alpha_study(residuals: dict) -> dict:
+    """A minimal study holding only what the residual-over-alpha claims read (one seed per arm)."""
+    units = []
+    for a, r in residuals.items():
+        ep = np.full(10, r) + np.linspace(-0.01, 0.01, 10)
+        units.append(dict(arm=study_report.ALPHA_ARMS[a], seed=0, diag={"rev_mean": r, "rev_episode": ep.tolist()},
+                          eval={"ddim10": {"success": [True, False] * 5}}))  # read by P12 only
+    return {"units": units, "sampler": "ddim10", "score_steps": 300, "planned": []}
+
+
+@pytest.mark.parametrize("res, status", [
+    # steep fall across 0.5 (per unit alpha), flat elsewhere: the paper's bifurcation
+    ({0.0: 0.41, 0.15: 0.40, 0.25: 0.39, 0.5: 0.38, 0.75: 0.20, 0.85: 0.19, 1.0: 0.18}, "reproduced"),
+    # the same shape rising: a sharp change near 0.5, but not the paper's direction
+    ({0.0: 0.18, 0.15: 0.19, 0.25: 0.20, 0.5: 0.21, 0.75: 0.40, 0.85: 0.41, 1.0: 0.42}, "partly"),
+    # a steady linear fall: no interval stands out once the uneven spacing is accounted for
+    ({0.0: 0.40, 0.15: 0.37, 0.25: 0.35, 0.5: 0.30, 1.0: 0.20}, "not reproduced"),
+])
+def test_p16_uses_slopes_per_unit_alpha(res, status):
+    c = {x["id"]: x for x in study_report.claims(_alpha_study(res))}
+    assert c["P16"]["status"] == status
+    if status == "reproduced":
+        assert c["P7"]["status"] == "reproduced"  # strictly decreasing too

@@ -267,19 +267,25 @@ def claims(study: dict) -> list[dict]:
             seeds=_seeds_str(study, [ALPHA_ARMS[a] for a in alphas]),
             note="Rule: reproduced if strictly decreasing in alpha, partly if Spearman rho <= -0.8. Seeds: 1 per "
                  "mixed arm, so neighbouring differences below the episode s.e. are not resolved."))
-        drops = -diffs
-        j = int(np.argmax(np.abs(drops)))
-        near_half = alphas[j] <= 0.5 <= alphas[j + 1] or alphas[j] == 0.5 or alphas[j + 1] == 0.5
-        others = np.delete(np.abs(drops), j)
-        sharp = bool(len(others) and np.abs(drops[j]) > 2 * np.median(others))
-        out.append(dict(id="P16", measured=f"largest change of the mean residual between neighbouring alphas: "
-                        f"{alphas[j]:g} -> {alphas[j + 1]:g} ({drops[j]:+.3f}; median of the others "
-                        f"{np.median(others) if len(others) else float('nan'):.3f})",
-                        value={"alphas": alphas, "residual": means.tolist()},
-                        status="reproduced" if (near_half and sharp) else ("partly" if near_half else "not reproduced"),
-                        seeds=_seeds_str(study, [ALPHA_ARMS[a] for a in alphas]),
-                        note="'Bifurcation' is not defined in the paper; read here as the largest jump of the "
-                             "residual between neighbouring alphas touching 0.5 and exceeding twice the median jump."))
+        # slopes, not raw jumps: the alphas are unevenly spaced (0.5 -> 1 is twice as wide as 0.25 -> 0.5)
+        slopes = diffs / np.diff(np.array(alphas, float))
+        j = int(np.argmax(np.abs(slopes)))
+        near_half = alphas[j] <= 0.5 <= alphas[j + 1]
+        others = np.delete(np.abs(slopes), j)
+        sharp = bool(len(others) and np.abs(slopes[j]) > 2 * np.median(others))
+        falls = bool(slopes[j] < 0)  # the paper's figure: the residual falls with alpha
+        st16 = ("reproduced" if (near_half and sharp and falls) else
+                "partly" if (near_half and sharp) else "not reproduced")
+        out.append(dict(id="P16", measured=f"steepest change of the mean residual between neighbouring alphas: "
+                        f"{alphas[j]:g} -> {alphas[j + 1]:g}, slope {slopes[j]:+.3f} per unit alpha (median |slope| "
+                        f"of the other intervals {np.median(others) if len(others) else float('nan'):.3f}); the "
+                        f"residual {'falls' if falls else 'rises'} there",
+                        value={"alphas": alphas, "residual": means.tolist(), "slopes": slopes.tolist()},
+                        status=st16, seeds=_seeds_str(study, [ALPHA_ARMS[a] for a in alphas]),
+                        note="'Bifurcation' is not defined in the paper; read here as the steepest interval of the "
+                             "residual against alpha (slope per unit alpha, as the alphas are unevenly spaced) "
+                             "containing 0.5 and more than twice as steep as the median of the others. Reproduced if "
+                             "the residual also falls there (the paper's direction), partly if it rises."))
 
     if has(MSE_ARM, CM_ARM):  # ------------------------------------------------------------ P8, P9
         fm, fc = arm_metric(study, MSE_ARM, "final_train_loss"), arm_metric(study, CM_ARM, "final_train_loss")
