@@ -228,3 +228,9 @@ def test_p16_uses_slopes_per_unit_alpha(res, status):
     assert c["P16"]["status"] == status
     if status == "reproduced":
         assert c["P7"]["status"] == "reproduced"  # strictly decreasing too
+
+
+def test_arm_order_reads_by_alpha():
+    arms = ["colored-cm-xi", "colored-mixed0.5", "white-mse", "colored-cm", "colored-mixed0.15", "colored-mse"]
+    assert study_report.arm_order(arms) == ["white-mse", "colored-mse", "colored-mixed0.15", "colored-mixed0.5",
+                                            "colored-cm", "colored-cm-xi"]

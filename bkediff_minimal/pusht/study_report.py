@@ -96,11 +96,19 @@ def arm_metric(study: dict, arm: str, key: str, sampler: str | None = None) -> d
     return _stat(vals, ep_sd, len(ep[0]) if ep else 0)
 
 
+def arm_order(arms) -> list[str]:
+    """Arms in reading order: white-MSE, then the colored arms by alpha (MSE = 0, mixed, CM = 1), then the others."""
+    arms = list(dict.fromkeys(arms))
+    alpha = {a: k for k, a in ALPHA_ARMS.items()}
+    key = lambda a: (0, 0.0) if a == MSE_ARM else (1, alpha[a]) if a in alpha else (2, 0.0)  # noqa: E731
+    return sorted(arms, key=lambda a: (key(a), arms.index(a)))
+
+
 def arm_table(study: dict) -> list[dict]:
     """One row per arm present: seeds and the mean (sd over seeds) of the headline metrics."""
     keys = ("score", "success_rate", "score_long", "success_rate_long", "rev_mean", "rev_cm_mean", "fwd_mean",
             "drift_mean", "rev_auroc_failure", "final_ema_val_mse", "final_train_loss", "train_wall_s")
-    arms = list(dict.fromkeys(u["arm"] for u in study["units"]))
+    arms = arm_order(u["arm"] for u in study["units"])
     rows = []
     for arm in arms:
         row = {"arm": arm, "seeds": [u["seed"] for u in arm_units(study, arm)]}
