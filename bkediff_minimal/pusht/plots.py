@@ -17,7 +17,9 @@ def _color(arm: str) -> str:
 
 
 def _arms(study: dict) -> list[str]:
-    return list(dict.fromkeys(u["arm"] for u in study["units"]))
+    from .study_report import arm_order
+
+    return arm_order(u["arm"] for u in study["units"])
 
 
 def training_curves(study: dict, arms=None, figsize=(12, 3.6)):
