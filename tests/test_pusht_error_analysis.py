@@ -125,16 +125,15 @@ def test_denoiser_gap_zero_for_identical_denoisers():
     assert np.all(diff["chain_top3"] > 0) and np.all(diff["forward_top3"] > 0)
 
 
-def _row(early, late, n_early, d_good, se=0.01, good="g"):
-    return dict(early=early, late=late, n_early=n_early, vs={good: (d_good, se)})
+def _row(early, late, n_early, score, good_alone=0.9, bad_alone=0.3, se=0.01):
+    return dict(early=early, late=late, n_early=n_early, vs={"g": (score - good_alone, se), "b": (score - bad_alone, se)})
 
 
-def test_locate_damage_on_synthetic_rows():
-    # bad on the last 1 step: no harm; on the last 2: harm. bad on the first 8 steps: fine; on 9: harm.
-    rows = [_row("g", "b", 9, -0.001), _row("g", "b", 8, -0.2), _row("g", "b", 6, -0.3),
-            _row("b", "g", 2, 0.0), _row("b", "g", 8, -0.01), _row("b", "g", 9, -0.1)]
-    out = ea.locate_damage(rows, bad="b", good="g")
-    assert out["late_hurt"] == 2 and out["late_row"]["n_early"] == 8
-    assert out["early_ok"] == 8
-    none = ea.locate_damage([_row("g", "b", 9, 0.0)], bad="b", good="g")
-    assert none["late_hurt"] is None and none["early_ok"] == 0
+def test_damage_shares_on_synthetic_rows():
+    rows = [_row("g", "b", 9, 0.45), _row("g", "b", 8, 0.3), _row("b", "g", 8, 0.84), _row("b", "g", 2, 0.9)]
+    sh = {(x["where"], x["k"]): x for x in ea.damage_shares(rows, bad="b", good="g")}
+    assert sh[("last", 1)]["share"] == pytest.approx(0.75)  # (0.9 - 0.45) / (0.9 - 0.3)
+    assert sh[("last", 2)]["share"] == pytest.approx(1.0)
+    assert sh[("first", 8)]["share"] == pytest.approx(0.1)
+    assert sh[("first", 2)]["share"] == pytest.approx(0.0)
+    assert sh[("last", 1)]["share_se"] == pytest.approx(0.01 / 0.6)

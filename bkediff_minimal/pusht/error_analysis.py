@@ -300,23 +300,25 @@ def switch_table(res: dict, recorded: dict | None = None, num_inference_steps: i
     return rows
 
 
-def locate_damage(rows: list[dict], bad: str, good: str, z: float = 2.0, n_steps: int = 10) -> dict:
-    """Where the `bad` denoiser costs score, from `switch_table` rows, relative to the `good` arm alone.
+def damage_shares(rows: list[dict], bad: str, good: str, n_steps: int = 10) -> list[dict]:
+    """The share of the score gap (good alone - bad alone) that each switched sampler of `switch_table` loses.
 
-    'late_hurt': the fewest final sampler steps given to `bad` (good denoiser before) that lower the score below
-    `good`'s by more than z s.e. (None if none does); 'early_ok': the most initial steps given to `bad` (good
-    denoiser after) whose score is not below `good`'s by more than z s.e. (0 if none); with the rows they come from.
+    For a row giving `bad` the last k steps (`good` before) or the first k steps (`good` after), share =
+    (score of good alone - score of the row) / (score of good alone - score of bad alone): 0 = no loss, 1 = as bad as
+    `bad` alone. Returned per row: 'where' ('last' | 'first'), 'k' (steps given to `bad`), 'share', 'share_se' (the
+    paired s.e. of the row's difference to `good`, divided by the gap), sorted by where and k.
     """
-    late = sorted((r for r in rows if r["early"] == good and r["late"] == bad), key=lambda r: r["n_early"], reverse=True)
-    early = sorted((r for r in rows if r["early"] == bad and r["late"] == good), key=lambda r: r["n_early"])
-    def hurt(r):
-        d, se = r["vs"][good]
-        return d < -z * se
-    lh = next((r for r in late if hurt(r)), None)
-    ok = [r for r in early if not hurt(r)]
-    eo = max(ok, key=lambda r: r["n_early"]) if ok else None
-    return dict(late_hurt=None if lh is None else n_steps - lh["n_early"], late_row=lh,
-                early_ok=0 if eo is None else eo["n_early"], early_row=eo)
+    out = []
+    for r in rows:
+        if {r["early"], r["late"]} != {bad, good}:
+            continue
+        d_good, se = r["vs"][good]
+        d_bad, _ = r["vs"][bad]
+        gap = d_bad - d_good  # (row - bad) - (row - good) = good alone - bad alone, from the same episodes
+        where, k = ("first", r["n_early"]) if r["early"] == bad else ("last", n_steps - r["n_early"])
+        out.append(dict(where=where, k=k, share=-d_good / gap if gap else float("nan"),
+                        share_se=se / abs(gap) if gap else float("nan"), row=r))
+    return sorted(out, key=lambda x: (x["where"], x["k"]))
 
 
 @torch.no_grad()
