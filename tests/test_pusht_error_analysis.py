@@ -137,3 +137,13 @@ def test_damage_shares_on_synthetic_rows():
     assert sh[("first", 8)]["share"] == pytest.approx(0.1)
     assert sh[("first", 2)]["share"] == pytest.approx(0.0)
     assert sh[("last", 1)]["share_se"] == pytest.approx(0.01 / 0.6)
+
+
+def test_switch_config_round_trip_and_recorded_run_loads():
+    import json
+
+    cfg = ea.SwitchStudyConfig.for_profile("full")
+    assert ea.config_from_dict(json.loads(cfg.to_json())) == cfg
+    rec = ea.recorded_switch_study()  # the committed record, if any, loads with its config
+    if rec is not None:
+        assert rec["config"].switch_steps and all(len(r["max_reward"]) == rec["config"].n_episodes for r in rec["runs"])

@@ -239,6 +239,11 @@ def record_switch_study(cfg: SwitchStudyConfig, profile: str = "full") -> Path:
     return out
 
 
+def config_from_dict(d: dict) -> SwitchStudyConfig:
+    """A `SwitchStudyConfig` back from its recorded plain-data form (`to_dict` / `to_json`)."""
+    return SwitchStudyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k != "__class__"})
+
+
 def recorded_switch_study() -> dict | None:
     """The recorded switch study as `switch_study` returns it (plus 'stale': the shipped weights changed since), or
     None if none is recorded."""
@@ -246,7 +251,7 @@ def recorded_switch_study() -> dict | None:
     if not p.exists():
         return None
     d = json.loads(p.read_text())
-    cfg = SwitchStudyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["config"].items()})
+    cfg = config_from_dict(d["config"])
     wdir = results_root() / "pusht" / "weights"
     now = {a: _file_sha(wdir / f"{a}.pt") for a in d["weights"] if (wdir / f"{a}.pt").exists()}
     runs = [dict(r, max_reward=np.asarray(r["max_reward"], float)) for r in d["runs"]]
