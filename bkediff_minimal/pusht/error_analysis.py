@@ -42,6 +42,15 @@ def eigenbasis(pred_horizon: int, length_scale: float, nu: float = 1.5, variance
     return lam[order], U[:, order]
 
 
+def validation_windows(cfg: PolicyTrainConfig, data: dict | None = None) -> PushTWindowDataset:
+    """The held-out windows of `cfg`'s train / validation split (the episodes training never saw)."""
+    data = load_demonstrations(cfg.dataset) if data is None else data
+    ends = np.asarray(data["episode_ends"])
+    _, val_eps = split_episodes(len(ends), cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
+    return PushTWindowDataset(data["states"], data["actions"], ends, val_eps, obs_horizon=cfg.obs_horizon,
+                              pred_horizon=cfg.pred_horizon, action_horizon=cfg.action_horizon)
+
+
 @torch.no_grad()
 def error_by_step(policy: DiffusionPolicy, cfg: PolicyTrainConfig, steps: Sequence[int] | None = None,
                   data: dict | None = None, seed: int = 1, n_windows: int | None = None) -> dict:
@@ -53,17 +62,12 @@ def error_by_step(policy: DiffusionPolicy, cfg: PolicyTrainConfig, steps: Sequen
 
     - 'steps': the steps (default: the 10-step DDIM sampler's, 90, 80, ..., 0);
     - 'noise_mse': E |eta_hat - eta|^2 per entry;
-    - 'x0_mse': E |x0_hat - x0|^2 per entry, x0_hat clipped to [-1, 1] as the sampler does;
+    - 'x0_mse': E |x0_hat - x0|^2 per entry, x0_hat clipped to [-clip_sample, clip_sample] as the sampler does;
     - 'x0_mode_mse' (n_steps, t_p): E <u_k, x0_hat - x0>^2 per eigenmode u_k of K (largest lambda first; mean
       over windows and the 2 action channels), and 'x0_top3' / 'x0_rest': its mean over the top 3 / other modes;
     - 'lam': the eigenvalues of K (the config's length scale; the same basis for white-noise policies).
     """
-    data = load_demonstrations(cfg.dataset) if data is None else data
-    ends = np.asarray(data["episode_ends"])
-    _, val_eps = split_episodes(len(ends), cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
-    val_ds = PushTWindowDataset(data["states"], data["actions"], ends, val_eps, obs_horizon=cfg.obs_horizon,
-                                pred_horizon=cfg.pred_horizon, action_horizon=cfg.action_horizon)
-    obs, x0, _, _ = validation_draw(cfg, policy, val_ds)
+    obs, x0, _, _ = validation_draw(cfg, policy, validation_windows(cfg, data))
     if n_windows is not None:
         if n_windows < 1:
             raise ValueError(f"n_windows must be >= 1, got {n_windows}")
@@ -336,11 +340,7 @@ def denoiser_gap(a: DiffusionPolicy, b: DiffusionPolicy, cfg: PolicyTrainConfig,
     same at q(x_t | x0) samples of the demonstrated chunks ('forward'). Returns per step: 'steps', 'chain_top3',
     'chain_rest', 'forward_top3', 'forward_rest' (mean over the top 3 / other modes).
     """
-    data = load_demonstrations(cfg.dataset) if data is None else data
-    ends = np.asarray(data["episode_ends"])
-    _, val_eps = split_episodes(len(ends), cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
-    ds = PushTWindowDataset(data["states"], data["actions"], ends, val_eps, obs_horizon=cfg.obs_horizon,
-                            pred_horizon=cfg.pred_horizon, action_horizon=cfg.action_horizon)
+    ds = validation_windows(cfg, data)
     idx = torch.randperm(len(ds), generator=torch.Generator().manual_seed(seed))[:n_windows]
     obs = ds.obs[idx]
     obs_n = a.obs_normalizer.normalize(obs)
