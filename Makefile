@@ -39,5 +39,15 @@ strict-book: $(STAMP)
 benchmarks: $(STAMP)
 	$(BIN)/python benchmarks/run.py
 
+# JupyterLab on the chapters: every book/*.md opens as a notebook and saves back to the same file (jupytext;
+# lab/jupyter_lab_config.py). Profile: BKEDIFF_PROFILE from the environment, or `make lab PROFILE=ci`; progress
+# bars on unless BKEDIFF_PROGRESS is set.
+# LAB_ARGS go to jupyter lab (e.g. LAB_ARGS="--no-browser --port 8899").
+.PHONY: lab
+lab: $(STAMP)
+	$(if $(filter command line,$(origin PROFILE)),BKEDIFF_PROFILE=$(PROFILE)) \
+	  $(if $(filter environment,$(origin BKEDIFF_PROGRESS)),,BKEDIFF_PROGRESS=1) \
+	  $(BIN)/jupyter lab --config=lab/jupyter_lab_config.py $(LAB_ARGS)
+
 clean:
 	rm -rf _build
