@@ -156,38 +156,18 @@ def _mtime_utc(p: Path) -> str | None:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(p.stat().st_mtime)) if p.exists() else None
 
 
-def _source_hash_at(commit: str, modules) -> str | None:
-    """`experiments.artifacts.source_hash` of `modules` as their files were at git `commit` (read-only git show)."""
-    import hashlib
-    import subprocess
-
-    from bkediff_minimal.experiments.artifacts import _module_files
-    from bkediff_minimal.paths import repo_root
-
-    root = repo_root()
-    h = hashlib.sha256()
-    try:
-        for f in sorted({f for m in modules for f in _module_files(m)}):
-            blob = subprocess.run(["git", "show", f"{commit}:{f.resolve().relative_to(root.resolve())}"], cwd=root,
-                                  capture_output=True, timeout=10)
-            if blob.returncode != 0:  # the file did not exist then
-                continue
-            h.update(f.name.encode())
-            h.update(blob.stdout)
-    except Exception:
-        return None
-    return h.hexdigest()[:16]
-
-
 def record(out: Path) -> int:
-    """Write ``results/pusht_recipe_sweep/runs.json`` (one row per finished run) and its provenance.
+    """Write ``results/pusht_recipe_sweep/runs.json`` (one row per finished run), its provenance and its canary.
 
     Reads the finished run JSONs only (no training, no evaluation). A run whose config no longer equals the
-    config built now is left out (``--check`` says which).
+    config built now is left out (``--check`` says which). The fingerprint and canary are those of the code the
+    runs used: each run's JSON names its code's fingerprint; they must all agree with today's code, else record
+    from a checkout of the commit that ran them.
     """
+    from bkediff_minimal.experiments.artifacts import atomic_write_text, source_hash
+    from bkediff_minimal.experiments.canary import record as record_canary
     from bkediff_minimal.experiments.recorded import write_provenance
     from bkediff_minimal.paths import results_root
-    from bkediff_minimal.pusht.train import TRAIN_MODULES
 
     rows, configs, runs_meta, missing, skipped = [], {}, {}, [], []
     wall = 0.0
@@ -229,7 +209,7 @@ def record(out: Path) -> int:
         wall += float(rec["train_wall_s"]) + eval_wall
     folder = results_root() / "pusht_recipe_sweep"
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "runs.json").write_text(json.dumps(rows, indent=1))
+    atomic_write_text(folder / "runs.json", json.dumps(rows, indent=1))
     config = dict(profile="book", runs=configs,
                   evaluation=dict(sampler="ddim", keys="eval_ddim<steps>_<episodes>", max_steps=300,
                                   seeds="100000 + i (pusht.evaluate.EVAL_SEED_START)", weights="EMA", n_workers=1))
@@ -238,23 +218,26 @@ def record(out: Path) -> int:
         artifacts = str(out.resolve().relative_to(Path(__file__).resolve().parents[1]))
     except ValueError:
         artifacts = str(out)
+    used = {json.loads(p.read_text()).get("source_hash") for p in recorded.values()}
+    now = source_hash(Path(__file__))
+    if used != {now}:
+        raise SystemExit(f"error: the runs used code {sorted(map(str, used))}, today's is {now}: record from a "
+                         "checkout of the commit that ran them")
     prov = write_provenance(
-        "pusht_recipe_sweep", config, TRAIN_MODULES, wall,
-        note=("the runs were made at commit c67ac0d..de0151f era source (the working tree that became de0151f), "
-              "on the 2-core machine under load 2-4 (two training/eval processes side by side, nice, 1 torch "
-              "thread); 'source_hash' and 'commit' above are those of the source when --record was run, which has "
-              "changed since (see source_hash_at_de0151f and each run's own times in 'runs'). wall_s is the sum of "
-              "the runs' training and evaluation times (two ran in parallel), not elapsed time."),
-        source_hash_at_de0151f=_source_hash_at("de0151f", TRAIN_MODULES),
+        "pusht_recipe_sweep", config, [Path(__file__)], wall,
+        note=("wall_s is the sum of the runs' training and evaluation times (two ran in parallel), not elapsed "
+              "time."),
         script="benchmarks/pusht_recipe_sweep.py", artifacts=artifacts, runs=runs_meta,
         missing_runs=missing, skipped_runs_config_mismatch=skipped,
         random_policy_baseline="not measured by this script")
+    record_canary("pusht_recipe_sweep")
     print(f"wrote {folder / 'runs.json'} ({len(rows)} runs) and {prov}"
           + (f"; missing: {missing}" if missing else "") + (f"; skipped (config mismatch): {skipped}" if skipped else ""))
     return 0
 
 
 def run_one(name: str, out: Path, episodes: int, inference_steps: int, seed: int = 0) -> dict:
+    from bkediff_minimal.experiments.artifacts import atomic_write_text, source_hash
     from bkediff_minimal.pusht.evaluate import PushTEvalConfig, evaluate
     from bkediff_minimal.pusht.policy import DiffusionPolicy, policy_factory
     from bkediff_minimal.pusht.train import load_demonstrations, per_mode_error, train_policy
@@ -275,8 +258,9 @@ def run_one(name: str, out: Path, episodes: int, inference_steps: int, seed: int
                    train_wall_s=r.wall_s, samples_per_s=samples / r.wall_s, flops_per_sample=fps,
                    train_flops=fps * samples, history=r.history, policy=str(r.policy_path),
                    modes=per_mode_error(r.policy, cfg, data), torch_threads=torch.get_num_threads(),
-                   load_at_end=list(np.round(__import__("os").getloadavg(), 2)))
-        path.write_text(json.dumps(rec, indent=1))
+                   load_at_end=list(np.round(__import__("os").getloadavg(), 2)),
+                   source_hash=source_hash(Path(__file__)))  # the fingerprint of the code this run used
+        atomic_write_text(path, json.dumps(rec, indent=1))
         h = r.history
         print(f"{name}: {samples} samples, {r.wall_s:.0f} s, val_mse {h['val_mse'][-1]:.4f}, ema_val_mse "
               f"{h['ema_val_mse'][-1]:.4f}, top3 rel {rec['modes']['rel_top3']:.3f}, rest "
@@ -289,7 +273,7 @@ def run_one(name: str, out: Path, episodes: int, inference_steps: int, seed: int
         rec[key] = dict(mean_score=float(res["mean_score"]), success_rate=float(res["success_rate"]),
                         n_episodes=int(res["n_episodes"]), wall_s=time.perf_counter() - t0,
                         max_reward=[round(float(x), 4) for x in res["max_reward"]])
-        path.write_text(json.dumps(rec, indent=1))
+        atomic_write_text(path, json.dumps(rec, indent=1))
         print(f"{name}: score {res['mean_score']:.3f}, success {res['success_rate']:.2f} on {episodes} episodes "
               f"({rec[key]['wall_s']:.0f} s)", flush=True)
     return rec

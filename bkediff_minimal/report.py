@@ -4,26 +4,30 @@ The claims are those of ``claims.md`` (shipped as ``bkediff_minimal/data/claims.
 `record` with the value it measured; the record is a small JSON file:
 
 * live runs (any profile) go to ``_artifacts/claims/<profile>/<id>.json``;
-* recorded runs (``recorded=True``, the ``full`` runs of DESIGN.md) go to ``results/<experiment>/claims/<id>.json``
-  and are committed.
+* recorded runs (``recorded=True``, the ``full`` runs of docs/DESIGN.md) go to
+  ``results/<experiment>/claims/<id>.json`` and are committed.
 
-Each record carries the hash of the source of the modules that produced it; `claims_table` marks a record *stale*
-when that source has changed since. ``python -m bkediff_minimal report`` prints the table; the report chapter
+Each live record carries the fingerprint of the code that produced it (`experiments.provenance`: by default every
+project module the process had imported when it recorded, hashed by meaning, and the data files they name);
+`claims_table` marks it *stale* when one of them has changed since. A recorded claim takes the standing of its
+experiment (`experiments.recorded.status`: current, verified by the experiment's canary, or stale). Where a claim
+has both, the recorded one is shown and the live value of the profile is added to its note. ``python -m bkediff_minimal report`` prints the table; the report chapter
 renders it.
 """
 from __future__ import annotations
 
 import json
 import re
-import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Any, Iterable
 
-from .experiments.artifacts import source_hash
+from .experiments.artifacts import atomic_write_text
 from .experiments.config import current_profile
-from .paths import artifact_root, package_data, repo_root, results_root
+from .experiments.provenance import changed_modules, current_tree, fingerprint_of, loaded_project_modules
+from .experiments.recorded import git_commit
+from .paths import artifact_root, package_data, results_root
 
 STATUSES = ("reproduced", "partly", "not reproduced", "ill-defined in the paper")
 
@@ -70,15 +74,6 @@ def claim(claim_id: str) -> Claim:
     raise KeyError(f"claim_id={claim_id!r} is not in claims.md")
 
 
-def _git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=repo_root(), capture_output=True,
-                             text=True, timeout=5)
-        return out.stdout.strip() or "unknown"
-    except Exception:  # no git: a copy of the sources
-        return "unknown"
-
-
 def record(
     claim_id: str,
     measured: str,
@@ -87,7 +82,7 @@ def record(
     note: str = "",
     value: float | list | dict | None = None,
     seeds: Iterable[int] | str = (),
-    modules: Iterable = (),
+    produced_by: Iterable[Any] = (),
     experiment: str = "",
     profile: str | None = None,
     recorded: bool = False,
@@ -95,14 +90,16 @@ def record(
     """Write what an experiment measured for `claim_id`.
 
     `measured` is the human-readable measured value (same metric as the paper's); `value` the raw number(s);
-    `status` one of `STATUSES`; `note` one or two sentences on why it differs where it does; `modules` the library
-    modules whose source produced it (for staleness). ``recorded=True`` writes under ``results/<experiment>/``.
+    `status` one of `STATUSES`; `note` one or two sentences on why it differs where it does. The record's
+    fingerprint covers `produced_by` (functions, modules) or, by default, every project module imported so far
+    (what a chapter has run). ``recorded=True`` writes under ``results/<experiment>/``.
     """
     claim(claim_id)  # validates the id
     if status not in STATUSES:
         raise ValueError(f"status={status!r}; expected one of {STATUSES}")
     prof = current_profile() if profile is None else profile
-    modules = list(modules)
+    produced_by = list(produced_by) or loaded_project_modules()
+    fp = fingerprint_of(*produced_by)
     rec = {
         "id": claim_id,
         "measured": str(measured),
@@ -112,9 +109,8 @@ def record(
         "profile": prof,
         "seeds": seeds if isinstance(seeds, str) else list(seeds),
         "experiment": experiment,
-        "modules": [m if isinstance(m, str) else m.__name__ for m in modules],
-        "source_hash": source_hash(modules) if modules else "",
-        "commit": _git_commit(),
+        "fingerprint": fp,
+        "commit": git_commit() or "unknown",
         "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     if recorded:
@@ -123,14 +119,11 @@ def record(
         folder = results_root() / experiment / "claims"
     else:
         folder = artifact_root() / "claims" / prof
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{claim_id}.json"
-    path.write_text(json.dumps(rec, indent=1, default=float))
-    return path
+    return atomic_write_text(folder / f"{claim_id}.json", json.dumps(rec, indent=1, default=float))
 
 
 def _records(profile: str) -> dict[str, dict]:
-    """Latest record per id: recorded results first, then live ones of `profile` (which win if both exist)."""
+    """Per id, the recorded record (results/) and the live one of `profile` (_artifacts/), where they exist."""
     out: dict[str, dict] = {}
     for f in sorted(results_root().glob("*/claims/*.json")):
         rec = json.loads(f.read_text())
@@ -143,13 +136,21 @@ def _records(profile: str) -> dict[str, dict]:
     return out
 
 
-def _is_stale(rec: dict) -> bool:
-    if not rec.get("modules"):
-        return False
-    try:
-        return source_hash(rec["modules"]) != rec["source_hash"]
-    except Exception:  # a module that no longer exists
-        return True
+def staleness(rec: dict) -> str:
+    """'' when `rec` still belongs to today's code; otherwise a short reason ('stale: ...')."""
+    if rec.get("_recorded") and rec.get("experiment"):
+        from .experiments.canary import RECORDED
+        from .experiments.recorded import status
+
+        if rec["experiment"] in RECORDED:
+            st = status(rec["experiment"])
+            return "" if st["status"] in ("current", "verified", "verified (within 1e-5)") else f"{st['status']}: " \
+                f"{st['detail']}"
+    fp = rec.get("fingerprint")
+    if not fp:
+        return "stale: recorded without a fingerprint"
+    changed = changed_modules(fp, current_tree().rehash(fp))
+    return f"stale: {', '.join(changed[:3])}{' ...' if len(changed) > 3 else ''} changed" if changed else ""
 
 
 def claims_table(profile: str | None = None) -> list[dict]:
@@ -172,7 +173,8 @@ def claims_table(profile: str | None = None) -> list[dict]:
             note = chosen["note"]
             if chosen is r.get("recorded") and "live" in r:
                 note += f" [live {prof}: {r['live']['measured']}]"
-            status = chosen["status"] + (" (stale: source changed)" if _is_stale(chosen) else "")
+            stale = staleness(chosen)
+            status = chosen["status"] + (f" ({stale})" if stale else "")
             row.update(measured=chosen["measured"], run=run, status=status, note=note)
         rows.append(row)
     return rows

@@ -121,8 +121,7 @@ def run_toy(cfg: ToyDiffusionConfig, refresh: bool = False) -> dict:
                     reverse_noise=WhiteNoise(cfg.t_p)).numpy()
         return out
 
-    return artifacts.cached("toy_diffusion", cfg, [diffusion, losses, nets, noise_mod, __import__(__name__, fromlist=["x"])],
-                            compute, refresh=refresh)
+    return artifacts.cached("toy_diffusion", cfg, compute, refresh=refresh)
 
 
 # ------------------------------------------------------------------------------------- sample statistics

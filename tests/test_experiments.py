@@ -54,12 +54,14 @@ def test_cache_runs_once_and_keys_on_config():
         return {"x": 1.5, "arr": __import__("numpy").arange(3)}
 
     cfg = ToyConfig.for_profile("ci")
-    r1 = cached("toy", cfg, ["bkediff_minimal.losses"], compute)
-    r2 = cached("toy", cfg, ["bkediff_minimal.losses"], compute)
+    r1 = cached("toy", cfg, compute)
+    r2 = cached("toy", cfg, compute)
     assert len(calls) == 1 and r1["x"] == r2["x"] == 1.5 and list(r2["arr"]) == [0, 1, 2]
-    cached("toy", ToyConfig.for_profile("book"), ["bkediff_minimal.losses"], compute)
+    cached("toy", ToyConfig.for_profile("book"), compute)
     assert len(calls) == 2
-    assert cache_key(cfg, ["bkediff_minimal.losses"]) != cache_key(cfg, ["bkediff_minimal.noise"])
+    assert cache_key(cfg, compute, ["bkediff_minimal.losses"]) != cache_key(cfg, compute, ["bkediff_minimal.noise"])
+    with pytest.raises(TypeError, match="compute must be a callable"):
+        cached("toy", cfg, ["bkediff_minimal.losses"])
 
 
 def test_state_dict_roundtrip_and_shape_error(tmp_path):
@@ -97,7 +99,7 @@ def test_report_lists_every_claim_and_records(monkeypatch):
     assert set(ids) == set(report.CHAPTER_OF)
     rows = report.claims_table()
     assert all(r["status"] == "not yet measured" for r in rows)
-    report.record("T1", "-3.9", status="not reproduced", note="x", seeds=[0], modules=["bkediff_minimal.kernels"])
+    report.record("T1", "-3.9", status="not reproduced", note="x", seeds=[0], produced_by=["bkediff_minimal.kernels"])
     row = {r["id"]: r for r in report.claims_table()}["T1"]
     assert row["measured"] == "-3.9" and row["status"] == "not reproduced" and "ci (live)" in row["run"]
     with pytest.raises(KeyError):
@@ -109,9 +111,10 @@ def test_report_lists_every_claim_and_records(monkeypatch):
 
 def test_report_marks_stale_records(monkeypatch, tmp_path):
     monkeypatch.setenv("BKEDIFF_PROFILE", "ci")
-    path = report.record("T2", "ok", status="reproduced", modules=["bkediff_minimal.kernels"])
+    path = report.record("T2", "ok", status="reproduced", produced_by=["bkediff_minimal.kernels"])
+    assert "stale" not in {r["id"]: r for r in report.claims_table()}["T2"]["status"]
     rec = json.loads(path.read_text())
-    rec["source_hash"] = "0" * 16  # as if the kernels module had changed since
+    rec["fingerprint"]["modules"]["bkediff_minimal.kernels"] = "0" * 16  # as if kernels had changed since
     path.write_text(json.dumps(rec))
     row = {r["id"]: r for r in report.claims_table()}["T2"]
     assert "stale" in row["status"]
@@ -145,7 +148,7 @@ def test_recorded_provenance_and_staleness():
     write_provenance("toy", ToyConfig.for_profile("ci"), ["bkediff_minimal.losses"], wall_s=1.5)
     prov = read_provenance("toy")
     assert prov["config"]["n"] == 2 and prov["wall_s"] == 1.5 and not is_stale("toy")
-    prov["source_hash"] = "f" * 16
+    prov["fingerprint"]["modules"]["bkediff_minimal.losses"] = "f" * 16
     from bkediff_minimal.paths import results_root
 
     (results_root() / "toy" / "provenance.json").write_text(json.dumps(prov))

@@ -48,7 +48,6 @@ from ..experiments.progress import progress
 from ..residual import continuous_eps, h_norm, reverse_residual
 from .configs import ForecastConfig
 from .datasets import make_windows
-from .forecasters import MODULES as FORECAST_MODULES
 from .forecasters import forecast_noise, load_forecasters, train_forecasters
 from .line import LineConfig, simulate_line
 from .lp import throughput_lp
@@ -260,7 +259,4 @@ def run_detector_study(dcfg: DetectorConfig, fcfg: ForecastConfig, refresh: bool
         return result
 
     config = {"detector": dcfg.to_dict(), "forecast": fcfg.to_dict()}
-    return cached("conwip_detector", config, FORECAST_MODULES + ["bkediff_minimal.conwip.bottleneck",
-                                                                "bkediff_minimal.residual",
-                                                                "bkediff_minimal.conwip.lp"],
-                  compute, refresh=refresh)
+    return cached("conwip_detector", config, compute, refresh=refresh)

@@ -17,7 +17,7 @@ from ..experiments.artifacts import cached
 from .configs import ForecastConfig
 from .datasets import WindowSplits, starvation_events
 from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample
-from .forecasters import MODULES, _tensors, forecast_noise, load_forecasters, make_splits, train_forecasters
+from .forecasters import _tensors, forecast_noise, load_forecasters, make_splits, train_forecasters
 
 
 @torch.no_grad()
@@ -133,5 +133,4 @@ def run_forecasting(cfg: ForecastConfig, refresh: bool = False) -> dict:
             "test_lstm": lstm_pred, "test_infdiff": diff_pred, "test_colored_mse": mse_pred, "test_truth": truth,
         }
 
-    return cached("conwip_forecast_eval", cfg, MODULES + ["bkediff_minimal.conwip.forecast_eval"], compute,
-                  refresh=refresh)
+    return cached("conwip_forecast_eval", cfg, compute, refresh=refresh)

@@ -36,11 +36,6 @@ from ..noise import ColoredNoise
 from .configs import ForecastConfig
 from .datasets import WindowSplits, simulate_splits
 
-MODULES = ["bkediff_minimal.conwip.line", "bkediff_minimal.conwip.datasets", "bkediff_minimal.conwip.forecasters",
-           "bkediff_minimal.nets", "bkediff_minimal.noise",
-           "bkediff_minimal.losses", "bkediff_minimal.diffusion", "bkediff_minimal.kernels"]
-
-
 # ------------------------------------------------------------------------------------------- builders
 def forecast_noise(cfg: ForecastConfig) -> ColoredNoise:
     """The forecaster's noise: Matérn-3/2 over the horizon grid t_i = i/(H-1) (DESIGN.md: l = 0.25, sigma^2 = 2)."""
@@ -192,7 +187,7 @@ def train_forecasters(cfg: ForecastConfig, refresh: bool = False) -> dict:
         return {"infdiff_info": diff_info, "infdiff_mse_info": mse_info, "lstm_info": lstm_info,
                 "train_s": {"lstm": lstm_s, "infdiff": diff_s, "infdiff_mse": mse_s}}
 
-    return cached("conwip_forecasters", cfg, MODULES, compute, refresh=refresh)
+    return cached("conwip_forecasters", cfg, compute, refresh=refresh)
 
 
 def load_forecasters(cfg: ForecastConfig, result: dict | None = None, arm: str = "cm"):

@@ -1,44 +1,87 @@
-"""The artifact cache, checkpoints and safe weight loading (DESIGN.md, "Artifacts and caching").
+"""The artifact cache, checkpoints and safe weight loading (docs/DESIGN.md, "Artifacts and caching").
 
-A result is stored under ``_artifacts/<name>/<key>/`` where `key` hashes the config and the *source* of the library
-modules that produced it, so an edited module invalidates what it produced and a chapter never shows a stale number.
+A result is stored under ``_artifacts/<name>/<key>/`` where `key` hashes the config and the *fingerprint* of the
+code that produced it (`provenance`: the meaning hash of every project module in the import closure of `compute`,
+and the content of every data file that code names or that the caller passes as `inputs`), so an edited module or
+data file invalidates exactly what it produced and a chapter never shows a stale number.
+
+Writes are safe under concurrency: one lock per key (`filelock`), unique temporary names and atomic renames, so
+any number of processes computing one key leave one valid entry and the others read it. An unreadable entry (a
+truncated ``arrays.npz``, a half-written ``result.json``) is named in one line and recomputed; an unreadable
+checkpoint falls back to the previous one or to a fresh start, saying which.
+
 Weights are plain state dicts loaded with ``torch.load(..., weights_only=True)``: nothing on disk is unpickled beyond
 tensors and plain containers.
 """
 from __future__ import annotations
 
 import hashlib
-import importlib
-import inspect
 import json
 import os
 import shutil
+import sys
+import tempfile
 import time
+import zipfile
 from pathlib import Path
-from types import ModuleType
 from typing import Any, Callable, Iterable
 
 import numpy as np
+from filelock import FileLock
 
 from ..paths import artifact_root
+from .provenance import fingerprint_of
 
 
-def _module_files(module: ModuleType | str) -> list[Path]:
-    mod = importlib.import_module(module) if isinstance(module, str) else module
-    path = Path(inspect.getfile(mod))
-    if path.name == "__init__.py":  # a package: every .py under it
-        return sorted(path.parent.rglob("*.py"))
-    return [path]
+class CorruptFileError(ValueError):
+    """A cache entry, checkpoint or weight file that exists but cannot be read (truncated, not the format)."""
 
 
-def source_hash(modules: Iterable[ModuleType | str]) -> str:
-    """SHA-256 (first 16 hex digits) of the source files of `modules` (a package counts all its files)."""
-    h = hashlib.sha256()
-    files = sorted({f for m in modules for f in _module_files(m)})
-    for f in files:
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+def warn(message: str) -> None:
+    """One line on stderr (the cache's and checkpoints' recoveries)."""
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+# ----------------------------------------------------------------------------------------- atomic writes
+def _tmp_beside(path: Path, suffix: str = ".tmp") -> Path:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    os.close(fd)
+    return Path(tmp)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write `text` to `path` through a unique temporary file and an atomic rename (never half-written)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_beside(path)
+    try:
+        tmp.write_text(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def atomic_savez(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
+    """`np.savez_compressed` to `path` through a unique temporary file and an atomic rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_beside(path, ".tmp.npz")
+    try:
+        np.savez_compressed(tmp, **arrays)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+# ------------------------------------------------------------------------------------------------ keys
+def source_hash(*code: Any, inputs: Iterable[str | os.PathLike] = ()) -> str:
+    """Fingerprint hash (16 hex digits) of the code behind `code` (modules, module names, functions, classes,
+    script paths; `provenance.roots_of`) and of the data files it names or `inputs` lists."""
+    return fingerprint_of(*code, inputs=inputs)["hash"]
 
 
 def _config_json(config: Any) -> str:
@@ -47,36 +90,98 @@ def _config_json(config: Any) -> str:
     return json.dumps(config, sort_keys=True, default=str)
 
 
-def cache_key(config: Any, modules: Iterable[ModuleType | str]) -> str:
-    """Key of a result: hash of the config's JSON and of the producing modules' source."""
+def cache_key(config: Any, compute: Any, code: Iterable[Any] = (), inputs: Iterable[str | os.PathLike] = ()) -> str:
+    """Key of a result: hash of the config's JSON and of the fingerprint of `compute` (plus `code`, `inputs`)."""
     h = hashlib.sha256()
     h.update(_config_json(config).encode())
-    h.update(source_hash(modules).encode())
+    h.update(source_hash(compute, *code, inputs=inputs).encode())
     return h.hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------------------------- cache
+def _read_entry(out: Path) -> dict | None:
+    """The stored result of entry `out`, None if there is none; raises `CorruptFileError` if it is unreadable."""
+    done = out / "result.json"
+    if not done.exists():
+        return None
+    try:
+        data = json.loads(done.read_text())
+        meta, result = data["meta"], dict(data["result"])
+    except (ValueError, KeyError, TypeError, OSError) as e:
+        raise CorruptFileError(f"{done}: {type(e).__name__}: {e}") from None
+    names = meta.get("arrays")
+    npz = out / "arrays.npz"
+    if names or (names is None and npz.exists()):
+        try:
+            with np.load(npz, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
+            raise CorruptFileError(f"{npz}: {type(e).__name__}: {e}") from None
+        if names is not None and sorted(arrays) != sorted(names):
+            raise CorruptFileError(f"{npz}: holds {sorted(arrays)[:4]}..., expected {sorted(names)[:4]}...")
+        result.update(arrays)
+    result["_meta"] = meta
+    result["_dir"] = str(out / "work")
+    return result
+
+
+def _drop_entry(out: Path) -> None:
+    for f in ("result.json", "arrays.npz"):
+        (out / f).unlink(missing_ok=True)
 
 
 def cached(
     name: str,
     config: Any,
-    modules: Iterable[ModuleType | str],
     compute: Callable[[Path], dict],
     *,
+    code: Iterable[Any] = (),
+    inputs: Iterable[str | os.PathLike] = (),
     refresh: bool = False,
 ) -> dict:
-    """Return the cached result of `compute`, running it once per (config, source).
+    """Return the cached result of `compute`, running it once per (config, code, data).
+
+    The key covers `config` and the fingerprint of `compute`: the import closure of its module, or, for a function
+    defined outside the package (a chapter's lambda), of the project objects it references, plus its bytecode.
+    `code` adds further roots (a library function the result depends on that `compute` reaches only indirectly),
+    `inputs` files outside the package that `compute` reads (their bytes are hashed).
 
     `compute(workdir)` receives an empty-or-partial working directory (for checkpoints, so an interrupted run
     resumes) and returns a dict whose values are JSON data or numpy arrays. Arrays are stored in ``arrays.npz``,
     the rest in ``result.json``; the returned dict has the same structure on a cache hit. The working directory
     persists after success, so `compute` may also leave weight files there (find them with ``result['_dir']``).
+    Concurrent callers of one key wait for the first and read its entry; an unreadable entry is recomputed.
     """
-    modules = list(modules)
-    key = cache_key(config, modules)
+    if not callable(compute):
+        raise TypeError(f"cached(name={name!r}, config, compute): compute must be a callable of the work folder, got "
+                        f"{type(compute).__name__} (module lists are no longer passed: dependencies are computed)")
+    code, inputs = list(code), [Path(p) for p in inputs]
+    fp = fingerprint_of(compute, *code, inputs=inputs)
+    h = hashlib.sha256()
+    h.update(_config_json(config).encode())
+    h.update(fp["hash"].encode())
+    key = h.hexdigest()[:16]
     out = artifact_root() / name / key
-    done = out / "result.json"
-    if refresh and out.exists():
-        shutil.rmtree(out)
-    if not done.exists():
+    if not refresh:
+        try:
+            hit = _read_entry(out)
+        except CorruptFileError:
+            hit = None  # decided under the lock below
+        if hit is not None:
+            return hit
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(out) + ".lock"):
+        if refresh:
+            shutil.rmtree(out, ignore_errors=True)
+            refresh = False
+        try:
+            hit = _read_entry(out)
+        except CorruptFileError as e:
+            warn(f"cache entry {name}/{key} is unreadable ({e}); recomputing it")
+            _drop_entry(out)
+            hit = None
+        if hit is not None:
+            return hit
         work = out / "work"
         work.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
@@ -87,22 +192,18 @@ def cached(
             "name": name,
             "key": key,
             "config": json.loads(_config_json(config)),
-            "source_hash": source_hash(modules),
+            "source_hash": fp["hash"],
+            "modules": fp["modules"],
+            "data": fp["data"],
+            "arrays": sorted(arrays),
             "wall_s": time.perf_counter() - t0,
         }
         if arrays:
-            np.savez_compressed(out / "arrays.npz", **arrays)
-        tmp = out / "result.json.tmp"
-        tmp.write_text(json.dumps({"meta": meta, "result": plain}, default=_json_default, indent=1))
-        os.replace(tmp, done)  # atomic: a half-written result never counts as done
-    data = json.loads(done.read_text())
-    result = dict(data["result"])
-    if (out / "arrays.npz").exists():
-        with np.load(out / "arrays.npz", allow_pickle=False) as z:
-            result.update({k: z[k] for k in z.files})
-    result["_meta"] = data["meta"]
-    result["_dir"] = str(out / "work")
-    return result
+            atomic_savez(out / "arrays.npz", **arrays)
+        # result.json last: an entry counts as done only once everything it names is in place
+        atomic_write_text(out / "result.json", json.dumps({"meta": meta, "result": plain}, default=_json_default,
+                                                          indent=1))
+        return _read_entry(out)
 
 
 def _json_default(o: Any):
@@ -121,24 +222,42 @@ def save_state_dict(state: Any, path: str | os.PathLike) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     sd = state.state_dict() if hasattr(state, "state_dict") else state
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(sd, tmp)
-    os.replace(tmp, path)
+    tmp = _tmp_beside(path)
+    try:
+        torch.save(sd, tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
+
+
+def read_state_file(path: str | os.PathLike) -> Any:
+    """``torch.load(path, weights_only=True)`` with one-line errors: `FileNotFoundError` for a missing file,
+    `CorruptFileError` for a truncated file, random bytes or a file holding anything but tensors and plain data."""
+    import pickle
+
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint path={str(path)!r} does not exist")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError, OSError) as e:
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
+        raise CorruptFileError(f"path={str(path)!r} is not a readable torch weights file (truncated, or not one: "
+                               f"{first})") from None
 
 
 def load_state_dict(model: Any, path: str | os.PathLike) -> Any:
     """Load weights saved by `save_state_dict` into `model`, safely and with a clear error on a mismatch.
 
-    Uses ``weights_only=True``. A missing or unexpected key, or a tensor whose shape differs from the model's,
-    raises ``ValueError`` naming the key and both shapes (instead of torch's long generic message).
+    Uses ``weights_only=True`` (`read_state_file`). A missing or unexpected key, or a tensor whose shape differs
+    from the model's, raises ``ValueError`` naming the key and both shapes (instead of torch's long generic message).
     """
-    import torch
-
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"checkpoint path={str(path)!r} does not exist")
-    sd = torch.load(path, map_location="cpu", weights_only=True)
+    sd = read_state_file(path)
     if not isinstance(sd, dict):
         raise ValueError(f"checkpoint {path} holds a {type(sd).__name__}, expected a state dict")
     own = model.state_dict()
@@ -162,22 +281,38 @@ def load_state_dict(model: Any, path: str | os.PathLike) -> Any:
 class Checkpointer:
     """Periodic training checkpoints in one folder, so an interrupted run resumes where it stopped.
 
-    ``save(step, **state)`` writes ``ckpt.pt`` atomically (each value a state dict or plain data);
-    ``load()`` returns ``(step, state)`` or ``(0, None)`` when there is none yet.
+    ``save(step, **state)`` writes ``ckpt.pt`` atomically (each value a state dict or plain data) and keeps the one
+    before as ``ckpt.prev.pt``; ``load()`` returns ``(step, state)`` or ``(0, None)`` when there is none yet. An
+    unreadable checkpoint (a truncated file) is reported in one line and the previous one is used, or training
+    starts from scratch if none is readable.
     """
 
     def __init__(self, folder: str | os.PathLike, filename: str = "ckpt.pt"):
         self.path = Path(folder) / filename
+        stem, suffix = os.path.splitext(filename)
+        self.prev = Path(folder) / f"{stem}.prev{suffix}"
 
     def save(self, step: int, **state: Any) -> None:
         payload = {k: (v.state_dict() if hasattr(v, "state_dict") else v) for k, v in state.items()}
         payload["step"] = int(step)
+        if self.path.exists():
+            os.replace(self.path, self.prev)
         save_state_dict(payload, self.path)
 
     def load(self) -> tuple[int, dict | None]:
-        import torch
-
-        if not self.path.exists():
-            return 0, None
-        payload = torch.load(self.path, map_location="cpu", weights_only=True)
-        return int(payload.pop("step")), payload
+        tried = []
+        for p in (self.path, self.prev):
+            if not p.exists():
+                continue
+            try:
+                payload = read_state_file(p)
+                step = int(payload.pop("step"))
+            except (CorruptFileError, KeyError, TypeError, ValueError, AttributeError) as e:
+                tried.append(f"{p.name} unreadable ({str(e)[:100]})")
+                continue
+            if tried:
+                warn(f"checkpoint {'; '.join(tried)}: resuming from {p} at step {step}")
+            return step, payload
+        if tried:
+            warn(f"checkpoint {'; '.join(tried)}: no readable checkpoint in {self.path.parent}, training from scratch")
+        return 0, None

@@ -309,3 +309,15 @@ def main(argv: list[str] | None = None) -> int:
         bad += r["status"] == "stale"
     return 1 if bad else 0
 
+
+
+def check_cached(name: str, run: bool = True) -> dict:
+    """`check` once per (today's fingerprint, recorded canary): a book build pays for each canary at most once."""
+    from .artifacts import cached
+
+    rec = read_record(name)
+    if rec is None or not run:
+        return check(name, run=False)
+    key = {"experiment": name, "now": fingerprint_now(name)["hash"], "recorded": [s["sha256"] for s in rec["stages"]]}
+    res = cached(f"canary_check/{name}", key, lambda work: check(name))
+    return {k: v for k, v in res.items() if not k.startswith("_")}

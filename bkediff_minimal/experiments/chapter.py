@@ -119,6 +119,25 @@ def chapter_header(chapter: str, profile: str, source: str, times: dict[str, Any
     return "\n".join(lines)
 
 
+def times_table(times: dict[str, Any] | None = None, chapters: list[str] | None = None) -> str:
+    """Every chapter's recorded times in both profiles, as the chapters print them (a Markdown table)."""
+    times = load_times() if times is None else times
+    chapters = book_chapters() if chapters is None else chapters
+    rows = ["| chapter | " + " | ".join(f"`{p}`: empty cache | `{p}`: again" for p in TIMED_PROFILES) + " |",
+            "|---|" + "---|---|" * len(TIMED_PROFILES)]
+    for ch in chapters:
+        cells = []
+        for p in TIMED_PROFILES:
+            e = times.get("chapters", {}).get(ch, {}).get(p)
+            if e is None or e.get("seconds") is None:
+                cells += ["not measured yet", ""]
+            else:
+                again = e.get("cached_seconds")
+                cells += [format_duration(e["seconds"]), "" if again is None else format_duration(again)]
+        rows.append(f"| {ch} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def chapter_setup(chapter: str, profile: str | None = None, *, quiet: bool = False) -> str:
     """Set this kernel's profile for the chapter, print the chapter's header, and return the profile.
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import ast
 import hashlib
 import os
+import re
 import sys
 import types
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 PACKAGE = "bkediff_minimal"
+_MODULE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
 _HERE = Path(__file__).resolve().parents[2]  # the folder that holds the package
 
 
@@ -75,8 +77,8 @@ class SourceTree:
     # ------------------------------------------------------------------ modules and files
     def module_file(self, name: str) -> Path | None:
         """The file of project module `name` (``a.b`` -> ``a/b.py`` or ``a/b/__init__.py``), or None."""
-        if name != PACKAGE and not name.startswith(PACKAGE + "."):
-            return None
+        if not _MODULE_NAME.match(name) or (name != PACKAGE and not name.startswith(PACKAGE + ".")):
+            return None  # only the package's own modules, named as Python names (a record cannot point elsewhere)
         rel = Path(*name.split("."))
         for p in (self.root / rel.with_suffix(".py"), self.root / rel / "__init__.py"):
             if p.is_file():
@@ -174,10 +176,10 @@ class SourceTree:
         and one combined ``hash`` over all of them."""
         mods = self.closure(roots)
         modules = {m: self.module_hash(m) for m in mods}
-        data = {str(p.relative_to(self.root)): self._file_hash(p) for p in self.data_files(mods)}
+        data = {str(p.relative_to(self.root)): self.file_hash(p) for p in self.data_files(mods)}
         for p in inputs:
             p = Path(p)
-            data[_display_path(p)] = self._file_hash(p) if p.exists() else "missing"
+            data[_display_path(p)] = self.file_hash(p) if p.exists() else "missing"
         h = hashlib.sha256()
         for k in sorted(modules):
             h.update(f"m {k} {modules[k]}\n".encode())
@@ -185,7 +187,14 @@ class SourceTree:
             h.update(f"d {k} {data[k]}\n".encode())
         return {"hash": h.hexdigest()[:16], "modules": modules, "data": data}
 
-    def _file_hash(self, p: Path) -> str:
+    def rehash(self, fingerprint: dict) -> dict:
+        """Today's hashes of the modules and data files a recorded `fingerprint` names ('gone' if removed)."""
+        return {"modules": {m: self.module_hash(m) if self.module_file(m) else "gone"
+                            for m in fingerprint.get("modules", {})},
+                "data": {d: self.file_hash(self.root / d) if (self.root / d).is_file() else "gone"
+                         for d in fingerprint.get("data", {})}}
+
+    def file_hash(self, p: Path) -> str:
         st = p.stat()
         key = ("file", str(p), st.st_mtime_ns, st.st_size)
         if key not in self._cache:

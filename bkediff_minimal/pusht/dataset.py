@@ -36,12 +36,12 @@ GENERATOR_VERSION = "pusht-expert-1"
 DEMO_SEED_START = 0
 DATA_DIR = Path(__file__).resolve().parent / "data"
 DEFAULT_PATH = DATA_DIR / "pusht_expert_demos.npz"
-SOURCE_MODULES = ("bkediff_minimal.pusht.env", "bkediff_minimal.pusht.geometry", "bkediff_minimal.pusht.expert")
-
-
 def generator_source_hash() -> str:
-    """Hash of the source that determines the demonstrations (environment, geometry, expert)."""
-    return source_hash(SOURCE_MODULES)
+    """Fingerprint of the code that determines the demonstrations: the import closure of the expert's episode
+    (environment, geometry, expert)."""
+    from .expert import run_expert_episode
+
+    return source_hash(run_expert_episode)
 
 
 def expert_episode(seed: int, max_steps: int = 300) -> dict:

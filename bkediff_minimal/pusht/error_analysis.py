@@ -29,7 +29,7 @@ import torch
 from ..diffusion import ddim_timesteps, predict_x0, q_sample
 from ..experiments.config import ExperimentConfig
 from ..kernels import matern_gram, time_grid
-from ..paths import results_root
+from ..paths import repo_root, results_root
 from .policy import DiffusionPolicy, PushTWindowDataset, load_policy
 from .train import PolicyTrainConfig, load_demonstrations, split_episodes, validation_draw
 
@@ -217,20 +217,19 @@ def switch_study(cfg: SwitchStudyConfig, weights_dir: str | Path | None = None) 
                 arrays[f"{order}/{s}/max_reward"] = np.asarray(r["max_reward"], float)
         return {"runs": runs, **arrays}
 
-    res = cached("pusht_switch_study", key, SWITCH_MODULES, compute)
+    res = cached("pusht_switch_study", key, compute, inputs=paths.values())
     for r in res["runs"]:
         r["max_reward"] = np.asarray(res[f"{r['order']}/{r['switch_t']}/max_reward"])
     return {"runs": res["runs"], "config": cfg, "weights": key["weights"], "wall_s": res["_meta"]["wall_s"]}
 
 
 SWITCH_EXPERIMENT = "pusht_switch"
-SWITCH_MODULES = [__name__, "bkediff_minimal.pusht.policy", "bkediff_minimal.pusht.evaluate",
-                  "bkediff_minimal.diffusion", "bkediff_minimal.pusht.env"]
 
 
 def record_switch_study(cfg: SwitchStudyConfig, profile: str = "full") -> Path:
     """Run `switch_study(cfg)` and write ``results/pusht_switch/`` (runs.json with per-episode rewards, provenance
     naming the weight files' hashes); returns the folder."""
+    from ..experiments.canary import experiment as recorded_experiment, record as record_canary
     from ..experiments.recorded import write_provenance
 
     res = switch_study(cfg)
@@ -239,7 +238,10 @@ def record_switch_study(cfg: SwitchStudyConfig, profile: str = "full") -> Path:
     runs = [dict(r, max_reward=np.asarray(r["max_reward"]).tolist()) for r in res["runs"]]
     (out / "runs.json").write_text(json.dumps({"profile": profile, "config": json.loads(cfg.to_json()),
                                                "weights": res["weights"], "runs": runs}, indent=1))
-    write_provenance(SWITCH_EXPERIMENT, cfg, SWITCH_MODULES, res["wall_s"], profile=profile, weights=res["weights"])
+    exp = recorded_experiment(SWITCH_EXPERIMENT)
+    write_provenance(SWITCH_EXPERIMENT, cfg, exp.produced_by, res["wall_s"], inputs=exp.input_paths(repo_root()),
+                     profile=profile, weights=res["weights"])
+    record_canary(SWITCH_EXPERIMENT)
     return out
 
 
@@ -249,8 +251,11 @@ def config_from_dict(d: dict) -> SwitchStudyConfig:
 
 
 def recorded_switch_study() -> dict | None:
-    """The recorded switch study as `switch_study` returns it (plus 'stale': the shipped weights changed since), or
-    None if none is recorded."""
+    """The recorded switch study as `switch_study` returns it, plus 'standing' (`experiments.recorded.status`:
+    current, verified by its canary, or stale) and 'stale' (not current nor verified, or the shipped weights
+    changed since), or None if none is recorded."""
+    from ..experiments.recorded import status
+
     p = results_root() / SWITCH_EXPERIMENT / "runs.json"
     if not p.exists():
         return None
@@ -259,7 +264,9 @@ def recorded_switch_study() -> dict | None:
     wdir = results_root() / "pusht" / "weights"
     now = {a: _file_sha(wdir / f"{a}.pt") for a in d["weights"] if (wdir / f"{a}.pt").exists()}
     runs = [dict(r, max_reward=np.asarray(r["max_reward"], float)) for r in d["runs"]]
-    return {"runs": runs, "config": cfg, "weights": d["weights"], "stale": now != d["weights"],
+    standing = status(SWITCH_EXPERIMENT)
+    stale = now != d["weights"] or standing["status"] not in ("current", "verified", "verified (within 1e-5)")
+    return {"runs": runs, "config": cfg, "weights": d["weights"], "stale": stale, "standing": standing,
             "profile": d["profile"]}
 
 

@@ -33,7 +33,7 @@ from typing import Any, Callable, ClassVar
 
 import numpy as np
 
-from ..experiments.artifacts import source_hash
+from ..experiments.artifacts import atomic_write_text, source_hash
 from ..experiments.config import ExperimentConfig
 from ..paths import artifact_root, results_root
 
@@ -49,11 +49,6 @@ PAPER_PLAN = tuple(f"{a}:{s}" for s in range(5) for a in
                    ("white-mse", "colored-cm", "colored-cm-xi", "colored-mse",
                     *(f"colored-mixed{a}" for a in MIXED_ALPHAS)))
 SAMPLER_RE = re.compile(r"^(ddpm|ddim)(\d+)(?:-eta([0-9.]+))?$")
-STUDY_MODULES = ("bkediff_minimal.pusht.study", "bkediff_minimal.pusht.diagnostics", "bkediff_minimal.pusht.evaluate",
-                 "bkediff_minimal.pusht.env", "bkediff_minimal.pusht.geometry", "bkediff_minimal.residual",
-                 "bkediff_minimal.pusht.policy", "bkediff_minimal.pusht.train", "bkediff_minimal.nets",
-                 "bkediff_minimal.diffusion", "bkediff_minimal.noise", "bkediff_minimal.losses",
-                 "bkediff_minimal.kernels")
 
 
 def parse_sampler(name: str) -> dict:
@@ -174,9 +169,7 @@ def training_flops_per_sample(policy, batch: int = 16) -> float:
 
 # ---------------------------------------------------------------------------------------------- unit
 def _jdump(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else float(o)))
-    tmp.replace(path)
+    atomic_write_text(path, json.dumps(obj, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else float(o)))
 
 
 def _pad(rows: list, fill=np.nan) -> np.ndarray:
@@ -308,9 +301,14 @@ def run_unit(cfg: PushTStudyConfig, arm: str, seed: int, work: str | Path, data:
     for s in cfg.samplers:
         _eval_stage(cfg, work, s)
     _diag_stage(cfg, work, cfg.samplers[0])
-    _jdump(done, dict(source_hash=source_hash(STUDY_MODULES), finished=time.strftime("%Y-%m-%dT%H:%M:%S"),
+    _jdump(done, dict(source_hash=unit_source_hash(), finished=time.strftime("%Y-%m-%dT%H:%M:%S"),
                       host=socket.gethostname()))
     return load_unit(work)
+
+
+def unit_source_hash() -> str:
+    """Fingerprint of the code a unit runs (the import closure of this module and the data it names)."""
+    return source_hash(run_unit)
 
 
 def load_unit(work: str | Path) -> dict:
@@ -328,12 +326,12 @@ def run_unit_cached(cfg: PushTStudyConfig, arm: str, seed: int, show_progress: b
     from ..experiments.artifacts import cached
 
     def compute(work: Path) -> dict:
-        u = run_unit(cfg, arm, seed, work, log=print if show_progress else None)
-        return {"unit_dir": str(work), "name": u["name"]}
+        run_unit(cfg, arm, seed, work, log=print if show_progress else None)
+        return {"unit_dir": str(work), "name": unit_name(arm, seed)}
 
     res = cached(f"pusht_study_live/{unit_name(arm, seed)}", {"config": json.loads(cfg.to_json()), "arm": arm,
-                 "seed": seed}, STUDY_MODULES, compute)
-    return load_unit(res["_dir"])
+                 "seed": seed}, compute)
+    return {**load_unit(res["_dir"]), "name": unit_name(arm, seed)}  # the unit's name, not the cache folder's
 
 
 # -------------------------------------------------------------------------------------------- plan

@@ -26,10 +26,9 @@ from typing import Any
 import numpy as np
 
 from ..paths import results_root
-from .study import (EXPERIMENT, STUDY_MODULES, PushTStudyConfig, load_unit, parse_sampler, parse_unit,
+from .study import (EXPERIMENT, PushTStudyConfig, load_unit, parse_sampler, parse_unit,
                     study_root, unit_name)
 
-REPORT_MODULES = STUDY_MODULES + ("bkediff_minimal.pusht.study_report",)
 MSE_ARM, CM_ARM, CM_XI_ARM, ZERO_ALPHA_ARM = "white-mse", "colored-cm", "colored-cm-xi", "colored-mse"
 ALPHA_ARMS = {0.0: "colored-mse", 0.15: "colored-mixed0.15", 0.25: "colored-mixed0.25", 0.5: "colored-mixed0.5",
               0.75: "colored-mixed0.75", 0.85: "colored-mixed0.85", 1.0: "colored-cm"}
@@ -405,9 +404,10 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
     May run before the plan is complete: the summary lists planned and finished units, and the claims are those
     the finished units answer. Returns a one-paragraph description of what was written.
     """
-    from ..experiments.artifacts import source_hash
+    from ..experiments.canary import experiment as recorded_experiment, record as record_canary
     from ..experiments.recorded import write_provenance
     from ..report import record as record_claim
+    from .study import unit_source_hash
 
     root = Path(root) if root else study_root(profile)
     study = collect(cfg, root)
@@ -416,7 +416,7 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
     out = results_root() / EXPERIMENT
     out.mkdir(parents=True, exist_ok=True)
     S = study["sampler"]
-    current = source_hash(STUDY_MODULES)
+    current = unit_source_hash()
     units = []
     for u in study["units"]:
         t = u["train"]
@@ -489,7 +489,7 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
     eval_wall = sum(e["wall_s"] for u in study["units"] for e in u["eval"].values()) + \
         sum(u["diag"]["wall_s"] for u in study["units"])
     tflop = sum(u["train"]["train_tflop"] for u in study["units"])
-    write_provenance(EXPERIMENT, cfg, REPORT_MODULES, wall + eval_wall, training_wall_s=wall,
+    write_provenance(EXPERIMENT, cfg, recorded_experiment(EXPERIMENT).produced_by, wall + eval_wall, training_wall_s=wall,
                      eval_and_diagnostics_wall_s=eval_wall, training_tflop=tflop,
                      units_finished=len(study["units"]), units_planned=len(study["planned"]),
                      complete=study["complete"], rollouts_shown=best_states,
@@ -503,8 +503,9 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
                             f" Partial study: {len(study['units'])} of {len(study['planned'])} units finished "
                             f"(not run: {', '.join(missing_units(study))}).")
         record_claim(c["id"], c["measured"], status=c["status"], note=note, value=_jsonable(c["value"]),
-                     seeds=c["seeds"], modules=REPORT_MODULES, experiment=EXPERIMENT, profile=profile, recorded=True)
+                     seeds=c["seeds"], produced_by=[record], experiment=EXPERIMENT, profile=profile, recorded=True)
         ids.append(c["id"])
+    record_canary(EXPERIMENT)
     return (f"recorded {len(study['units'])}/{len(study['planned'])} units to {out}: training {wall / 3600:.2f} h "
             f"({tflop:.0f} TFLOP), evaluation + diagnostics {eval_wall / 3600:.2f} h; weights "
             f"{sorted(weights)}; claims {ids}")
@@ -522,14 +523,15 @@ def _jsonable(v: Any) -> Any:
 
 def load_recorded() -> dict | None:
     """The recorded study (``results/pusht/summary.json`` plus provenance), or None if there is none."""
-    from ..experiments.recorded import is_stale, read_provenance
+    from ..experiments.recorded import read_provenance, status
 
     p = results_root() / EXPERIMENT / "summary.json"
     if not p.exists():
         return None
     s = json.loads(p.read_text())
     s["provenance"] = read_provenance(EXPERIMENT)
-    s["stale"] = is_stale(EXPERIMENT)
+    s["standing"] = status(EXPERIMENT)
+    s["stale"] = s["standing"]["status"] not in ("current", "verified", "verified (within 1e-5)")
     s["curves"] = json.loads((results_root() / EXPERIMENT / "curves.json").read_text())
     s["episodes"] = dict(np.load(results_root() / EXPERIMENT / "episodes.npz"))
     wj = results_root() / EXPERIMENT / "weights" / "weights.json"

@@ -411,11 +411,6 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
                        step=final_step)
 
 
-TRAIN_MODULES = ("bkediff_minimal.pusht.policy", "bkediff_minimal.pusht.train", "bkediff_minimal.nets",
-                 "bkediff_minimal.diffusion", "bkediff_minimal.noise", "bkediff_minimal.losses",
-                 "bkediff_minimal.kernels")
-
-
 def train_cached(cfg: PolicyTrainConfig, data: dict | None = None, show_progress: bool = True,
                  refresh: bool = False) -> dict[str, Any]:
     """`train_policy` through the artifact cache (key: config, dataset fingerprint and the producing source).
@@ -432,6 +427,6 @@ def train_cached(cfg: PolicyTrainConfig, data: dict | None = None, show_progress
         out.update(wall_s=r.wall_s, samples_per_s=r.samples_per_s, policy_file="policy.pt")
         return out
 
-    res = cached(f"pusht_policy/{cfg.arm}", key, TRAIN_MODULES, compute, refresh=refresh)
+    res = cached(f"pusht_policy/{cfg.arm}", key, compute, refresh=refresh)
     res["policy_path"] = str(Path(res["_dir"]) / res["policy_file"])
     return res
