@@ -21,8 +21,25 @@ def _report_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _canary_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--record", metavar="NAME", help="record NAME's canary (run at the commit that produced it)")
+    p.add_argument("--tree", help="with --record: the checkout that produced the recorded results")
+    p.add_argument("--note", default="", help="with --record: a note stored with the canary")
+    p.add_argument("--no-run", action="store_true", help="compare fingerprints only, run no canary")
+
+
+def _canary_run(args: argparse.Namespace) -> int:
+    from .experiments import canary
+
+    argv = (["--record", args.record] if args.record else []) + (["--tree", args.tree] if args.tree else []) + \
+        (["--note", args.note] if args.note else []) + (["--no-run"] if args.no_run else [])
+    return canary.main(argv)
+
+
 COMMANDS = {
     "report": ("print the reproduction report, claim by claim", _report_args, _report_run),
+    "canary": ("check that every recorded experiment still belongs to today's code (re-runs its canary)",
+               _canary_args, _canary_run),
 }
 
 

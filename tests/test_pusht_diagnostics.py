@@ -110,6 +110,14 @@ def test_call_inputs_bad_input():
         call_steps(10, 0)
     with pytest.raises(ValueError, match="states"):
         call_inputs(np.zeros(11), actions, 10)
+    for length in (0, -3):
+        with pytest.raises(ValueError, match="length"):
+            call_inputs(states, actions, length)
+
+
+def test_auroc_refuses_nan_scores():
+    with pytest.raises(ValueError, match="finite"):
+        auroc([0.1, float("nan"), 0.3], [True, False, True])
 
 
 # ------------------------------------------------------------------------------------------ residuals
@@ -150,6 +158,16 @@ def test_residuals_independent_of_batching_with_exact_trace():
     obs, chunks = _inputs(M=5)
     a = residuals_at(pol, obs, chunks, steps=(20,), probes=0, seed=1, batch=64, forward=False)
     b = residuals_at(pol, obs, chunks, steps=(20,), probes=0, seed=1, batch=2, forward=False)
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-5)
+
+
+@pytest.mark.parametrize("forward", [False, True])
+def test_residuals_with_probes_independent_of_batching(forward):
+    pol = _policy("colored-cm")
+    obs, chunks = _inputs(M=5)
+    a = residuals_at(pol, obs, chunks, steps=(20, 60), probes=3, seed=1, batch=64, forward=forward)
+    b = residuals_at(pol, obs, chunks, steps=(20, 60), probes=3, seed=1, batch=2, forward=forward)
     for k in a:
         np.testing.assert_allclose(a[k], b[k], rtol=1e-5)
 

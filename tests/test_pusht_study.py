@@ -234,3 +234,12 @@ def test_arm_order_reads_by_alpha():
     arms = ["colored-cm-xi", "colored-mixed0.5", "white-mse", "colored-cm", "colored-mixed0.15", "colored-mse"]
     assert study_report.arm_order(arms) == ["white-mse", "colored-mse", "colored-mixed0.15", "colored-mixed0.5",
                                             "colored-cm", "colored-cm-xi"]
+
+
+def test_run_unit_cached_names_the_unit_not_the_cache_folder():
+    from bkediff_minimal.pusht.study import PushTStudyConfig, run_unit_cached
+
+    cfg = PushTStudyConfig.for_profile("ci")
+    u = run_unit_cached(cfg, "white-mse", 0, show_progress=False)
+    assert u["name"] == "white-mse-s0" and u["done"] is not None
+    assert run_unit_cached(cfg, "white-mse", 0, show_progress=False)["dir"] == u["dir"]  # a cache hit

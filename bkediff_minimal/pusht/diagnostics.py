@@ -46,6 +46,8 @@ def call_inputs(states: np.ndarray, actions: np.ndarray, length: int, obs_horizo
     states[k - obs_horizon + 1 .. k] (the first state repeated before the start); the chunk is actions
     a_{k - obs_horizon + 1} .. a_{k - obs_horizon + pred_horizon}, edge-padded.
     """
+    if int(length) < 1:
+        raise ValueError(f"length={length} must be >= 1 (a rollout of at least one step)")
     states, actions = np.asarray(states, float), np.asarray(actions, float)
     if states.ndim != 2 or actions.ndim != 2 or len(actions) < 1:
         raise ValueError(f"states must be (T+1, 5) and actions (T >= 1, 2), got {states.shape}, {actions.shape}")
@@ -65,7 +67,9 @@ def residuals_at(policy, obs: np.ndarray, chunks: np.ndarray, steps: Sequence[in
 
     Keys 'rev', 'rev_cm' and (with `forward`) 'fwd' (see the module docstring). `obs` (M, obs_horizon, 5) and
     `chunks` (M, t_p, 2) are in env units; `steps` are diffusion steps in [0, num_train_timesteps); the noise and
-    the Hutchinson probes (`probes` colored Gaussian probes; 0 = the exact trace) are drawn from `seed`.
+    the Hutchinson probes (`probes` colored Gaussian probes; 0 = the exact trace) are drawn from `seed`: per step,
+    the noise of all M chunks, then one set of probes shared by every batch of that step, so the result does not
+    depend on `batch`.
     """
     sch, noise = policy.schedule, policy.noise
     T = len(sch.s)
@@ -86,7 +90,9 @@ def residuals_at(policy, obs: np.ndarray, chunks: np.ndarray, steps: Sequence[in
         for j, t in enumerate(steps):
             tt = torch.full((M,), t)
             xt, _ = q_sample(x0, tt, noise, sch, generator=gen)
+            probe_state = gen.get_state()  # every batch draws the same probes (as one batch of M would)
             for i in range(0, M, batch):
+                gen.set_state(probe_state)
                 sl = slice(i, i + batch)
                 eps_s = continuous_eps(policy.eps, sch, cond=obs_t[sl])
                 s = sch.s[t].float().expand(xt[sl].shape[0])
@@ -123,12 +129,15 @@ def episode_residuals(policy, episode: dict, steps: Sequence[int] = (10, 50), pr
 def auroc(scores: Sequence[float], labels: Sequence[bool]) -> float:
     """Area under the ROC curve of `scores` for the positive `labels` (P(score_pos > score_neg), ties 1/2).
 
-    NaN when one class is empty. Computed from ranks (Mann-Whitney U), O(n log n).
+    NaN when one class is empty. Computed from ranks (Mann-Whitney U), O(n log n). A NaN score is refused (it
+    would sort arbitrarily and bias the area).
     """
     s = np.asarray(scores, float)
     y = np.asarray(labels, bool)
     if s.shape != y.shape or s.ndim != 1:
         raise ValueError(f"scores and labels must be 1-D of equal length, got {s.shape}, {y.shape}")
+    if not np.all(np.isfinite(s)):
+        raise ValueError(f"scores must be finite; {int((~np.isfinite(s)).sum())} of {len(s)} are NaN or infinite")
     n1, n0 = int(y.sum()), int((~y).sum())
     if n1 == 0 or n0 == 0:
         return float("nan")
