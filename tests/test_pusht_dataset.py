@@ -47,3 +47,12 @@ def test_regenerating_two_episodes_gives_the_shipped_ones_exactly(data):
         assert np.array_equal(r["states"], eps[i]["states"])
         assert np.array_equal(r["actions"], eps[i]["actions"])
         assert np.array_equal(r["coverage"], eps[i]["coverage"])
+
+
+def test_shipped_dataset_is_reproduced_by_todays_expert():
+    from bkediff_minimal.pusht import dataset
+
+    data = dataset.load()
+    assert dataset.standing(data, n_check=1) in ("current", "verified")
+    tampered = dict(data, actions=data["actions"] + 1e-3, meta=dict(data["meta"], source_hash="0" * 16))
+    assert dataset.standing(tampered, n_check=1) == "stale"

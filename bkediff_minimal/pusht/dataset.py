@@ -143,8 +143,20 @@ def episodes(data: dict) -> list[dict]:
 
 
 def is_current(data: dict) -> bool:
-    """Was `data` produced by the current source of the environment and the expert?"""
+    """Was `data` produced by the current source of the environment and the expert (same fingerprint)?"""
     return data["meta"].get("source_hash") == generator_source_hash()
+
+
+def standing(data: dict, n_check: int = 2) -> str:
+    """'current' (same generator fingerprint), else 'verified' if today's expert regenerates the first `n_check`
+    episodes bit for bit, else 'stale' (the dataset no longer matches the code: regenerate it)."""
+    if is_current(data):
+        return "current"
+    for e in episodes(data)[:n_check]:
+        r = expert_episode(e["seed"], int(data["meta"].get("max_steps", 300)))
+        if not (np.array_equal(r["states"], e["states"]) and np.array_equal(r["actions"], e["actions"])):
+            return "stale"
+    return "verified"
 
 
 @dataclass(frozen=True)
