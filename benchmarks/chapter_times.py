@@ -29,6 +29,7 @@ from bkediff_minimal.experiments.chapter import (  # noqa: E402
     git_state,
     record_time,
     times_path,
+    times_table,
 )
 from bkediff_minimal.experiments.config import PROFILES  # noqa: E402
 from bkediff_minimal.experiments.recorded import machine_description  # noqa: E402
@@ -73,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
             record_time(ch, args.profile, entry)
     if not args.no_record:
         print("recorded in", times_path())
+        print(times_table())
     if failed:
         print("failed:", " ".join(failed))
     return 1 if failed else 0

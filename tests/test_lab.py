@@ -187,6 +187,10 @@ def test_header_prints_recorded_times_and_says_when_there_are_none(tmp_path):
     assert "  book  not measured yet" in text and "Test CPU" in text
     assert "not measured yet" in chapter_header("99_new", "book", "x", times=load_times(path)).split("book")[-1]
     assert [format_duration(s) for s in (0.4, 59.6, 61, 3725)] == ["0 s", "1 min 00 s", "1 min 01 s", "1 h 02 min"]
+    from bkediff_minimal.experiments.chapter import times_table
+
+    table = times_table(load_times(path), chapters=[CHAPTER, "99_new"])
+    assert f"| {CHAPTER} | 12 s | 3 s | not measured yet |  |" in table and "| 99_new | not measured yet |" in table
 
 
 def test_recorded_chapter_times_are_measurements():
