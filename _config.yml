@@ -24,7 +24,14 @@ html:
   home_page_in_navbar: true
 
 sphinx:
+  # bkediff_minimal.web.sphinx_book: MathJax served from the build (offline), .ipynb downloads of every chapter.
+  extra_extensions: [bkediff_minimal.web.sphinx_book]
   config:
+    # MathJax 3 from the pinned PyPI wheel django-static-mathjax, copied into _static/ by the extension: no CDN.
+    mathjax_path: mathjax/tex-chtml.js
+    # the theme's colour mode on a first visit (unset, the theme logs a console error and falls back to auto)
+    html_context:
+      default_mode: auto
     bibtex_reference_style: author_year
     nb_execution_raise_on_error: true
     nb_merge_streams: true
