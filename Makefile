@@ -25,7 +25,7 @@ book: $(STAMP)
 	BKEDIFF_PROFILE=$(PROFILE) $(BIN)/jupyter-book build . --all
 	@echo "The book: _build/html/index.html (profile $(PROFILE))"
 
-test: unit notebooks strict-book
+test: unit notebooks strict-book browser
 
 unit: $(STAMP)
 	$(BIN)/python -m pytest tests
@@ -35,6 +35,13 @@ notebooks: $(STAMP)
 
 strict-book: $(STAMP)
 	BKEDIFF_PROFILE=ci $(BIN)/jupyter-book build . --all -W -n --keep-going
+
+# The built book (_build/html, from strict-book or book) opened page by page in headless Chromium with the network
+# blocked (tests/test_browser.py, bkediff_minimal/web/browser_check.py); a screenshot of each page goes to
+# _build/screenshots/. Without /usr/bin/chromium (apt-get install chromium) it is skipped with the reason.
+.PHONY: browser
+browser: $(STAMP)
+	BKEDIFF_BROWSER_SITE=_build/html $(BIN)/python -m pytest tests/test_browser.py -k built_site -rs
 
 benchmarks: $(STAMP)
 	$(BIN)/python benchmarks/run.py
