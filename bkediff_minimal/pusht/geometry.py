@@ -66,28 +66,34 @@ def _polygon_area(poly: list) -> float:
     return abs(s) / 2.0
 
 
-def _clip(subject: list, clipper: np.ndarray) -> list:
-    """Sutherland-Hodgman: the part of convex polygon `subject` inside convex polygon `clipper`."""
-    # Orientation of the clipper, so "inside" is the same side for every edge.
+def _orientation(clipper) -> float:
     cx = clipper[:, 0]
     cy = clipper[:, 1]
-    orient = np.sign(np.sum(cx * np.roll(cy, -1) - np.roll(cx, -1) * cy))
-    out = subject
-    m = len(clipper)
+    return float(np.sign(np.sum(cx * np.roll(cy, -1) - np.roll(cx, -1) * cy)))
+
+
+def _clip(subject: list, clipper: np.ndarray, orient: float | None = None) -> list:
+    """Sutherland-Hodgman: the part of convex polygon `subject` inside convex polygon `clipper`.
+
+    Plain Python floats throughout (the same IEEE operations as on numpy scalars, several times faster)."""
+    # Orientation of the clipper, so "inside" is the same side for every edge.
+    if orient is None:
+        orient = _orientation(clipper)
+    verts = [(float(x), float(y)) for x, y in clipper]
+    out = [(float(x), float(y)) for x, y in subject]
+    m = len(verts)
     for i in range(m):
         if not out:
             break
-        ax, ay = clipper[i]
-        bx, by = clipper[(i + 1) % m]
+        ax, ay = verts[i]
+        bx, by = verts[(i + 1) % m]
+        ex, ey = bx - ax, by - ay
         inp, out = out, []
-
-        def side(p):
-            return orient * ((bx - ax) * (p[1] - ay) - (by - ay) * (p[0] - ax))
-
         n = len(inp)
+        sides = [orient * (ex * (p[1] - ay) - ey * (p[0] - ax)) for p in inp]
         for j in range(n):
             p, q = inp[j], inp[(j + 1) % n]
-            sp, sq = side(p), side(q)
+            sp, sq = sides[j], sides[(j + 1) % n]
             if sp >= 0:
                 out.append(p)
             if (sp >= 0) != (sq >= 0):
@@ -96,20 +102,33 @@ def _clip(subject: list, clipper: np.ndarray) -> list:
     return out
 
 
+_GOAL_CACHE: dict = {}
+
+
+def _goal_pieces(goal_pose) -> tuple:
+    """World vertices, orientations, bounding boxes and total area of the goal's pieces (cached per goal pose)."""
+    key = tuple(float(v) for v in goal_pose)
+    if key not in _GOAL_CACHE:
+        goal = t_polygons(goal_pose)
+        boxes = [(g[:, 0].min(), g[:, 0].max(), g[:, 1].min(), g[:, 1].max()) for g in goal]
+        area = sum(_polygon_area([tuple(v) for v in g]) for g in goal)
+        _GOAL_CACHE[key] = (goal, [_orientation(g) for g in goal], boxes, area)
+    return _GOAL_CACHE[key]
+
+
 def coverage(pose, goal_pose=GOAL_POSE) -> float:
     """Fraction of the goal T covered by the block T at `pose` (the reward's coverage)."""
     block = t_polygons(pose)
-    goal = t_polygons(goal_pose)
+    goal, orients, boxes, goal_area = _goal_pieces(goal_pose)
     inter = 0.0
     for b in block:
-        bl = [tuple(v) for v in b]
-        for g in goal:
+        bl = [(float(x), float(y)) for x, y in b]
+        bx0, bx1, by0, by1 = b[:, 0].min(), b[:, 0].max(), b[:, 1].min(), b[:, 1].max()
+        for g, o, (gx0, gx1, gy0, gy1) in zip(goal, orients, boxes):
             # Quick reject by bounding boxes: most pairs do not overlap far from the goal.
-            if (b[:, 0].max() < g[:, 0].min() or g[:, 0].max() < b[:, 0].min()
-                    or b[:, 1].max() < g[:, 1].min() or g[:, 1].max() < b[:, 1].min()):
+            if bx1 < gx0 or gx1 < bx0 or by1 < gy0 or gy1 < by0:
                 continue
-            inter += _polygon_area(_clip(bl, g))
-    goal_area = sum(_polygon_area([tuple(v) for v in g]) for g in goal)
+            inter += _polygon_area(_clip(bl, g, o))
     return inter / goal_area
 
 
