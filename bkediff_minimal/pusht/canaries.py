@@ -89,3 +89,12 @@ def sweep_canary() -> dict:
             stages["evaluate"][f"{arm}/actions"] = np.asarray(ev["actions"][0], float)
             stages["evaluate"][f"{arm}/rewards"] = np.asarray(ev["rewards"], float)
     return stages
+
+
+def protocol_canary() -> dict:
+    """The evaluation protocol's code path (`pusht.protocol.evaluate_protocol`, lockstep batches, both seed
+    conventions) in its `ci` size on the shipped weights."""
+    from bkediff_minimal.pusht.protocol import ProtocolConfig, evaluate_protocol
+
+    res = evaluate_protocol(ProtocolConfig.for_profile("ci"))
+    return {"rollouts": {k: np.asarray(v, float) for k, v in res.items() if k.endswith(("max_reward", "success"))}}

@@ -1,0 +1,178 @@
+"""An evaluation protocol that holds across seed sets: many episodes, two seed conventions, bootstrap intervals.
+
+Fifty episodes from one seed set, with an episode standard error, overstate how well close arms are separated: the
+shipped colored-MSE policy scores 0.95 on Diffusion Policy's seeds 100000+ and noticeably less on the start states
+gym-pusht's own ``reset(seed)`` draws for the same numbers. The protocol here scores every shipped policy of the
+recorded study (`results/pusht/weights/`) on `n_episodes` episodes under both conventions (`env.SEED_CONVENTIONS`),
+with a percentile-bootstrap confidence interval of the mean score, and compares arms *paired* over the same
+episodes (the same start states and the same per-episode sampler seeds).
+
+``python -m bkediff_minimal pusht-protocol --profile full --record`` writes ``results/pusht_protocol/``.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar, Sequence
+
+import numpy as np
+
+from ..experiments.artifacts import atomic_write_text, cached
+from ..experiments.config import ExperimentConfig
+from ..paths import repo_root, results_root
+from .env import SEED_CONVENTIONS
+from .evaluate import EVAL_SEED_START, PushTEvalConfig, evaluate
+from .policy import policy_factory
+from .study import parse_sampler
+
+EXPERIMENT = "pusht_protocol"
+SHIPPED_ARMS = ("white-mse", "colored-mse", "colored-cm-xi", "colored-cm")
+
+
+def bootstrap_ci(values: Sequence[float], level: float = 0.95, n_boot: int = 10_000, seed: int = 0) -> dict:
+    """Mean of `values` with a percentile-bootstrap interval (resampling episodes with replacement)."""
+    v = np.asarray(values, float)
+    if v.ndim != 1 or len(v) < 2 or not np.all(np.isfinite(v)):
+        raise ValueError(f"values must be >= 2 finite numbers, got shape {v.shape}")
+    if not 0.5 < level < 1.0:
+        raise ValueError(f"level={level} must lie in (0.5, 1)")
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, len(v), size=(int(n_boot), len(v)))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return {"mean": float(v.mean()), "lo": float(lo), "hi": float(hi), "n": int(len(v)), "level": level}
+
+
+def paired_difference(a: Sequence[float], b: Sequence[float], **kw) -> dict:
+    """Mean of a - b over the same episodes with its bootstrap interval; 'clear' when the interval excludes 0."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape:
+        raise ValueError(f"paired scores need equal shapes, got {a.shape} and {b.shape}")
+    ci = bootstrap_ci(a - b, **kw)
+    return {**ci, "clear": bool(ci["lo"] > 0 or ci["hi"] < 0)}
+
+
+@dataclass(frozen=True)
+class ProtocolConfig(ExperimentConfig):
+    """Which shipped policies, how many episodes, which seed conventions and sampler."""
+
+    arms: tuple = SHIPPED_ARMS
+    n_episodes: int = 200
+    max_steps: int = 300
+    conventions: tuple = SEED_CONVENTIONS
+    sampler: str = "ddim10-eta1"
+    seed_start: int = EVAL_SEED_START
+    n_workers: int = 2
+    batch_size: int = 50
+    SIZES: ClassVar[dict] = {"ci": dict(arms=("white-mse", "colored-cm"), n_episodes=4, max_steps=24, n_workers=1,
+                                        batch_size=4),
+                             "book": {}, "full": {}, "paper": dict(n_episodes=500)}
+
+    def __post_init__(self):
+        object.__setattr__(self, "arms", tuple(self.arms))
+        object.__setattr__(self, "conventions", tuple(self.conventions))
+        if not self.arms or any(a not in SHIPPED_ARMS for a in self.arms):
+            raise ValueError(f"arms={self.arms!r}; expected shipped arms among {SHIPPED_ARMS}")
+        if not self.conventions or any(c not in SEED_CONVENTIONS for c in self.conventions):
+            raise ValueError(f"conventions={self.conventions!r}; expected among {SEED_CONVENTIONS}")
+        if not 2 <= int(self.n_episodes) <= 100_000:
+            raise ValueError(f"n_episodes={self.n_episodes} must lie in [2, 100000]")
+        parse_sampler(self.sampler)
+
+
+def weights_dir() -> Path:
+    return results_root() / "pusht" / "weights"
+
+
+def evaluate_protocol(cfg: ProtocolConfig, show_progress: bool = False) -> dict:
+    """Per (arm, convention): the per-episode max reward and success (cached on config, code and the weights)."""
+    sp = parse_sampler(cfg.sampler)
+    paths = {a: weights_dir() / f"{a}.pt" for a in cfg.arms}
+    for a, p in paths.items():
+        if not p.is_file():
+            raise FileNotFoundError(f"no shipped weights for arm {a!r} at {p}")
+
+    def compute(work: Path) -> dict:
+        out: dict = {"wall_s": {}}
+        for conv in cfg.conventions:
+            ecfg = PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, seed_start=cfg.seed_start,
+                                   n_workers=cfg.n_workers, seed_convention=conv, batch_size=cfg.batch_size)
+            for a in cfg.arms:
+                r = evaluate(policy_factory(paths[a], sp["sampler"], sp["num_inference_steps"], sp["ddim_eta"]),
+                             ecfg, desc=f"{a} ({conv} seeds)")
+                out[f"{a}/{conv}/max_reward"] = np.asarray(r["max_reward"], float)
+                out[f"{a}/{conv}/success"] = np.asarray(r["success"], bool)
+                out["wall_s"][f"{a}/{conv}"] = r["wall_s"]
+        return out
+
+    return cached(f"{EXPERIMENT}", cfg, compute, inputs=paths.values())
+
+
+def protocol_table(res: dict, cfg: ProtocolConfig) -> list[dict]:
+    """Rows per arm: score and success with bootstrap intervals under each convention."""
+    rows = []
+    for a in cfg.arms:
+        row = {"arm": a}
+        for conv in cfg.conventions:
+            row[f"score_{conv}"] = bootstrap_ci(res[f"{a}/{conv}/max_reward"])
+            row[f"success_{conv}"] = bootstrap_ci(res[f"{a}/{conv}/success"].astype(float))
+        rows.append(row)
+    return rows
+
+
+def format_table(rows: list[dict], conventions: Sequence[str]) -> str:
+    """Markdown table of `protocol_table` rows."""
+    names = {"dp": "DP seeds (RandomState)", "gym": "gym-pusht reset(seed)"}
+    head = "| arm | " + " | ".join(f"score, {names[c]} | success, {names[c]}" for c in conventions) + " |"
+    lines = [head, "|---|" + "---|---|" * len(conventions)]
+    for r in rows:
+        cells = []
+        for c in conventions:
+            s, u = r[f"score_{c}"], r[f"success_{c}"]
+            cells += [f"{s['mean']:.3f} [{s['lo']:.3f}, {s['hi']:.3f}]", f"{u['mean']:.2f} [{u['lo']:.2f}, {u['hi']:.2f}]"]
+        lines.append(f"| {r['arm']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def pairwise(res: dict, cfg: ProtocolConfig, conv: str) -> list[dict]:
+    """Paired score differences between every two arms under convention `conv`."""
+    out = []
+    for i, a in enumerate(cfg.arms):
+        for b in cfg.arms[i + 1:]:
+            d = paired_difference(res[f"{a}/{conv}/max_reward"], res[f"{b}/{conv}/max_reward"])
+            out.append({"a": a, "b": b, "convention": conv, **d})
+    return out
+
+
+def record(cfg: ProtocolConfig, profile: str = "full") -> Path:
+    """Run the protocol and write ``results/pusht_protocol/`` (runs.json, provenance, canary)."""
+    from ..experiments.canary import experiment as recorded_experiment, record as record_canary
+    from ..experiments.recorded import write_provenance
+
+    res = evaluate_protocol(cfg)
+    out = results_root() / EXPERIMENT
+    arrays = {k: np.asarray(v).tolist() for k, v in res.items() if isinstance(v, np.ndarray)}
+    rows = protocol_table(res, cfg)
+    pairs = [p for c in cfg.conventions for p in pairwise(res, cfg, c)]
+    atomic_write_text(out / "runs.json", json.dumps({"profile": profile, "config": json.loads(cfg.to_json()),
+                                                     "table": rows, "pairs": pairs, "episodes": arrays},
+                                                    indent=1, default=float))
+    exp = recorded_experiment(EXPERIMENT)
+    write_provenance(EXPERIMENT, cfg, exp.produced_by, float(sum(res["wall_s"].values())),
+                     inputs=exp.input_paths(repo_root()), profile=profile,
+                     command=f"python -m bkediff_minimal pusht-protocol --profile {profile} --record")
+    record_canary(EXPERIMENT)
+    return out
+
+
+def recorded_protocol() -> dict | None:
+    """The recorded protocol run (runs.json with arrays back as numpy, and its standing), or None."""
+    from ..experiments.recorded import status
+
+    p = results_root() / EXPERIMENT / "runs.json"
+    if not p.exists():
+        return None
+    d = json.loads(p.read_text())
+    d["episodes"] = {k: np.asarray(v) for k, v in d["episodes"].items()}
+    d["standing"] = status(EXPERIMENT)
+    return d

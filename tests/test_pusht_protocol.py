@@ -1,0 +1,47 @@
+"""The evaluation protocol: bootstrap intervals (coverage against a known mean), paired differences, ci run."""
+import numpy as np
+import pytest
+
+from bkediff_minimal.pusht.protocol import (ProtocolConfig, bootstrap_ci, evaluate_protocol, format_table,
+                                            paired_difference, pairwise, protocol_table)
+
+
+def test_bootstrap_interval_covers_the_true_mean_about_95_percent_of_the_time():
+    rng = np.random.default_rng(0)
+    hits = 0
+    for i in range(300):
+        x = rng.beta(2, 5, size=200)  # true mean 2/7, a skewed score-like law on [0, 1]
+        ci = bootstrap_ci(x, n_boot=2000, seed=i)
+        hits += ci["lo"] <= 2 / 7 <= ci["hi"]
+        assert ci["lo"] <= ci["mean"] <= ci["hi"]
+    assert 0.91 <= hits / 300 <= 0.98  # binomial 95% band around 0.95 for 300 trials
+
+
+def test_paired_difference_separates_only_what_the_episodes_support():
+    rng = np.random.default_rng(1)
+    base = rng.uniform(0, 1, 200)
+    clear = paired_difference(base + 0.05 + rng.normal(0, 0.02, 200), base)
+    assert clear["clear"] and clear["lo"] > 0
+    unclear = paired_difference(base + rng.normal(0, 0.3, 200), base)
+    assert not unclear["clear"] and unclear["lo"] < 0 < unclear["hi"]
+    with pytest.raises(ValueError, match="paired"):
+        paired_difference(base, base[:10])
+    with pytest.raises(ValueError, match="finite"):
+        bootstrap_ci([0.1, float("nan")])
+
+
+def test_protocol_ci_run_both_conventions(monkeypatch):
+    from bkediff_minimal.paths import repo_root
+
+    monkeypatch.setenv("BKEDIFF_RESULTS", str(repo_root() / "results"))  # the shipped weights
+    cfg = ProtocolConfig.for_profile("ci")
+    res = evaluate_protocol(cfg)
+    rows = protocol_table(res, cfg)
+    assert [r["arm"] for r in rows] == list(cfg.arms)
+    for conv in cfg.conventions:
+        assert res[f"white-mse/{conv}/max_reward"].shape == (cfg.n_episodes,)
+    assert not np.array_equal(res["white-mse/dp/max_reward"], res["white-mse/gym/max_reward"])
+    assert "gym-pusht reset(seed)" in format_table(rows, cfg.conventions)
+    assert len(pairwise(res, cfg, "dp")) == 1
+    with pytest.raises(ValueError, match="arms"):
+        ProtocolConfig(arms=("nope",))
