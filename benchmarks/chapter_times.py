@@ -8,8 +8,9 @@ Each chapter runs the way JupyterLab runs it (`bkediff_minimal.experiments.chapt
 reads the MyST file, a fresh python3 kernel executes every cell in the chapter's folder) in a new, empty artifact
 cache of its own, so its time includes everything it computes, also what an earlier chapter would have cached.
 Then it runs again in a fresh kernel on the cache the first run left: the time of picking a chapter up again
-after a kernel restart. Both go to ``results/chapter_times.json`` with the date, commit, machine and load average.
-A chapter that fails is reported and not recorded.
+after a kernel restart. Both wall times go to ``results/chapter_times.json`` with the kernel's CPU time, the date,
+commit, machine and load average (on a shared machine the wall time grows with the load; the CPU time much less).
+A chapter whose cell fails is reported and not recorded; any other error stops the script.
 """
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from nbclient.exceptions import CellExecutionError
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -55,13 +58,16 @@ def main(argv: list[str] | None = None) -> int:
                 first = execute_chapter(ch, args.profile, artifacts=cache, timeout=args.timeout, env=env)
                 again = None if args.no_rerun else execute_chapter(ch, args.profile, artifacts=cache,
                                                                     timeout=args.timeout, env=env)
-            except Exception as err:  # a failing cell: say which chapter, go on with the others
-                print(f"{ch:26s} FAILED in profile {args.profile}: {type(err).__name__}: {str(err)[:300]}")
+            except CellExecutionError as err:  # a failing cell: say which chapter, go on with the others
+                print(f"{ch:26s} FAILED in profile {args.profile}: {str(err)[-600:]}")
                 failed.append(ch)
                 continue
+        rnd = lambda x: None if x is None else round(x, 1)  # noqa: E731
         entry = {
-            "seconds": round(first["seconds"], 1),
-            "cached_seconds": None if again is None else round(again["seconds"], 1),
+            "seconds": rnd(first["seconds"]),
+            "cached_seconds": None if again is None else rnd(again["seconds"]),
+            "cpu_seconds": rnd(first["cpu_seconds"]),
+            "cached_cpu_seconds": None if again is None else rnd(again["cpu_seconds"]),
             "date": started,
             **git_state(),
             "machine": machine_description(),

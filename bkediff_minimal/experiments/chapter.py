@@ -94,7 +94,12 @@ def _time_line(profile: str, entry: dict[str, Any] | None, current: str) -> str:
         text += f"; again, from its cache, {format_duration(entry['cached_seconds'])}"
     cores = (entry.get("machine") or {}).get("cores")
     on = f"{cores} cores, " if cores is not None and cores != 2 else ""
-    return f" {mark}{profile:5s} {text}   ({on}measured {entry.get('date', '?')[:10]}, commit {entry.get('commit', '?')})"
+    line = f" {mark}{profile:5s} {text}   ({on}measured {entry.get('date', '?')[:10]}, commit {entry.get('commit', '?')})"
+    load = max([*(entry.get("load_average_before") or [0])[:1], *(entry.get("load_average_after") or [0])[:1]])
+    if cores and load > cores + 0.5 and entry.get("cpu_seconds") is not None:
+        line += (f"\n        on a busy machine (load {load:.1f}): the kernel's CPU time was "
+                 f"{format_duration(entry['cpu_seconds'])}")
+    return line
 
 
 def chapter_header(chapter: str, profile: str, source: str, times: dict[str, Any] | None = None) -> str:
@@ -204,7 +209,8 @@ def execute_chapter(chapter: str, profile: str, *, artifacts: str | os.PathLike 
     The kernel starts in the chapter's folder with ``BKEDIFF_PROFILE=profile`` (and ``BKEDIFF_ARTIFACTS``
     when `artifacts` is given). `notebook` (an nbformat notebook, e.g. what the lab server returned) replaces
     reading the file. Raises ``nbclient.exceptions.CellExecutionError`` when a cell fails. Returns
-    ``{"seconds", "notebook"}``: wall time from the kernel's start to the last cell's end, the executed notebook.
+    ``{"seconds", "cpu_seconds", "notebook"}``: wall time from the kernel's start to the last cell's end, CPU time
+    of the kernel and its workers (None where it cannot be read), and the executed notebook.
     """
     from nbclient import NotebookClient
 
@@ -216,16 +222,37 @@ def execute_chapter(chapter: str, profile: str, *, artifacts: str | os.PathLike 
     os.environ.update({"BKEDIFF_PROFILE": profile, **(env or {})})
     if artifacts is not None:
         os.environ["BKEDIFF_ARTIFACTS"] = str(artifacts)
+    cpu: dict[str, float | None] = {"seconds": None}
     try:
         client = NotebookClient(nb, kernel_name=kernel, timeout=timeout, allow_errors=False,
                                 resources={"metadata": {"path": str(chapter_path(chapter).parent)}})
+        client.on_cell_complete = lambda **_: cpu.update(seconds=_kernel_cpu_seconds(client))
         t0 = time.perf_counter()
         client.execute()
         seconds = time.perf_counter() - t0
     finally:
         os.environ.clear()
         os.environ.update(saved)
-    return {"seconds": seconds, "notebook": nb}
+    return {"seconds": seconds, "cpu_seconds": cpu["seconds"], "notebook": nb}
+
+
+def _kernel_cpu_seconds(client) -> float | None:
+    """CPU time of the kernel process and its worker processes so far (None where it cannot be read)."""
+    try:
+        import psutil
+
+        proc = psutil.Process(client.km.provisioner.process.pid)
+        t = proc.cpu_times()
+        total = t.user + t.system + t.children_user + t.children_system  # children: those already finished
+        for child in proc.children(recursive=True):  # and those still running
+            try:
+                c = child.cpu_times()
+                total += c.user + c.system
+            except psutil.Error:
+                pass
+        return total
+    except Exception:  # no psutil, another provisioner, the kernel already gone
+        return None
 
 
 def git_state() -> dict[str, Any]:
