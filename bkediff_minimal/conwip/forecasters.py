@@ -16,6 +16,11 @@ Both train with AdamW on random mini-batches of the training windows, keep the w
 loss (the CM loss for InfDiff, as the paper's "best validation Cameron-Martin loss"; MSE for the LSTM), run on one
 thread (with two cores shared by other jobs, two threads were ~10x slower here), and checkpoint so an interrupted
 run resumes.
+
+Under ``torchrun`` (or in a joined process group) the same loop trains data parallel (`experiments.distributed`):
+every rank draws the same global batch of windows, steps and noise and keeps its shard of the rows, PyTorch's
+`DistributedDataParallel` averages the gradients, and rank 0 writes the checkpoints; N ranks take the steps one
+process with the same batch takes.
 """
 from __future__ import annotations
 
@@ -28,6 +33,7 @@ import numpy as np
 import torch
 
 from ..diffusion import NoiseSchedule, q_sample
+from ..experiments import distributed
 from ..experiments.artifacts import Checkpointer, cached, load_state_dict, save_state_dict
 from ..experiments.progress import progress
 from ..losses import cameron_martin_loss, mse_loss
@@ -64,8 +70,14 @@ def _tensors(splits: WindowSplits, part: str):
 
 
 # ------------------------------------------------------------------------------------------- training
-def _train(model, loss_fn, val_fn, train_past, train_fut, steps, batch, lr, val_every, seed, workdir, desc):
-    """AdamW + cosine decay; keeps the best validation state; resumes from ``workdir/ckpt.pt``."""
+def _train(model, loss_fn, val_fn, train_past, train_fut, steps, batch, lr, val_every, seed, workdir, desc,
+           ctx: distributed.DistContext | None = None):
+    """AdamW + cosine decay; keeps the best validation state; resumes from ``workdir/ckpt.pt``.
+
+    ``loss_fn(net, past, fut, gen, rows)`` gets the global batch and the rows of this rank (`distributed.shard`);
+    the validation runs on every rank (the replicas are equal), the checkpoint is written by rank 0."""
+    ctx = distributed.current() if ctx is None else ctx
+    rows = distributed.shard(batch, ctx.rank, ctx.world_size)
     torch.manual_seed(seed)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-6)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, steps) / steps)))
@@ -73,7 +85,7 @@ def _train(model, loss_fn, val_fn, train_past, train_fut, steps, batch, lr, val_
     start, hist = 0, {"step": [], "train": [], "val": []}
     best, best_state = float("inf"), None
     if ck is not None:
-        start, st = ck.load()
+        start, st = distributed.load_checkpoint(ck, ctx)  # read on rank 0, sent to every rank
         if st is not None:
             model.load_state_dict(st["model"]), opt.load_state_dict(st["opt"]), sched.load_state_dict(st["sched"])
             hist = {k: list(v) for k, v in st["hist"].items()}
@@ -81,16 +93,17 @@ def _train(model, loss_fn, val_fn, train_past, train_fut, steps, batch, lr, val_
     gen = torch.Generator().manual_seed(seed + start)
     n = len(train_past)
     running = []
-    for step in progress(range(start, steps), desc=desc):
+    net = distributed.wrap(model, ctx)  # DDP for several ranks (averages the gradients); the model for one
+    for step in (progress(range(start, steps), desc=desc) if ctx.is_main else range(start, steps)):
         model.train()
-        idx = torch.randint(0, n, (batch,), generator=gen)
-        loss = loss_fn(model, train_past[idx], train_fut[idx], gen)
+        idx = torch.randint(0, n, (batch,), generator=gen)  # the global batch (drawn alike on every rank)
+        loss = loss_fn(net, train_past[idx], train_fut[idx], gen, rows)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         sched.step()
-        running.append(loss.item())
+        running.append(distributed.all_reduce_mean([loss.item()], ctx)[0] if ctx.distributed else loss.item())
         if (step + 1) % val_every == 0 or step + 1 == steps:
             model.eval()
             v = float(val_fn(model))
@@ -98,31 +111,39 @@ def _train(model, loss_fn, val_fn, train_past, train_fut, steps, batch, lr, val_
             running = []
             if v < best:
                 best, best_state = v, copy.deepcopy(model.state_dict())
-            if ck is not None:
+            if ck is not None and ctx.is_main:
                 ck.save(step + 1, model=model, opt=opt, sched=sched, hist=hist, best=best, best_state=best_state)
     if best_state is not None:
         model.load_state_dict(best_state)
     return {"history": hist, "best_val": best}
 
 
-def diffusion_loss(model, past, fut, noise, schedule, gen, loss="cm"):
-    """One Monte Carlo estimate of the denoising loss: t ~ U{0..N-1}, eta ~ N(0, C), x_t = q_sample(x_0, t)."""
+def diffusion_loss(model, past, fut, noise, schedule, gen, loss="cm", rows: slice | None = None):
+    """One Monte Carlo estimate of the denoising loss: t ~ U{0..N-1}, eta ~ N(0, C), x_t = q_sample(x_0, t).
+
+    t and eta are drawn (on the CPU) for the whole batch; `rows` keeps a rank's shard of it (data parallel)."""
     B = len(past)
     t = torch.randint(0, schedule.num_train_timesteps, (B,), generator=gen)
-    x_t, eta = q_sample(fut, t, noise, schedule, generator=gen)
+    eta = noise.sample(fut.shape, generator=gen).to(fut.dtype)
+    if rows is not None:
+        past, fut, t, eta = past[rows], fut[rows], t[rows], eta[rows]
+    t, eta = t.to(fut.device), eta.to(fut.device)
+    x_t, eta = q_sample(fut, t, noise, schedule, eta=eta)
     eta_hat = model(x_t, t, past.flatten(1))
     return cameron_martin_loss(eta_hat, eta, noise) if loss == "cm" else mse_loss(eta_hat, eta)
 
 
-def train_infdiff(cfg: ForecastConfig, splits: WindowSplits, workdir=None, loss: str = "cm"):
+def train_infdiff(cfg: ForecastConfig, splits: WindowSplits, workdir=None, loss: str = "cm", device=None):
     """Train the InfDiff forecaster; returns (model, info) with the validation-loss history.
 
     ``loss='cm'`` is the paper's Cameron-Martin loss; ``'mse'`` trains the same network on the same colored noise
     with plain MSE (the arm most function-space diffusion work uses), for comparison. Validation uses the training
-    loss; the CM loss on the validation draw is recorded for both (``history['val_cm']``).
+    loss; the CM loss on the validation draw is recorded for both (``history['val_cm']``). `device` as in
+    `distributed.setup` (None: the CPU, or the local GPU of an NCCL group); the model comes back on the CPU.
     """
     if loss not in ("cm", "mse"):
         raise ValueError(f"loss={loss!r}; expected 'cm' or 'mse'")
+    ctx = distributed.setup(device)
     torch.set_num_threads(1)
     noise, schedule = forecast_noise(cfg), NoiseSchedule(cfg.diffusion_steps)
     model = make_infdiff(cfg, splits.train.past.shape[-1])
@@ -133,6 +154,8 @@ def train_infdiff(cfg: ForecastConfig, splits: WindowSplits, workdir=None, loss:
     vp, vf = vp[vi], vf[vi]
     vt = torch.randint(0, schedule.num_train_timesteps, (len(vp),), generator=g)
     vx, veta = q_sample(vf, vt, noise, schedule, generator=g)
+    if ctx.device.type != "cpu":
+        model, tp, tf, vp, vt, vx, veta = (x.to(ctx.device) for x in (model, tp, tf, vp, vt, vx, veta))
 
     val_cm = []
 
@@ -143,27 +166,31 @@ def train_infdiff(cfg: ForecastConfig, splits: WindowSplits, workdir=None, loss:
         return val_cm[-1] if loss == "cm" else float(mse_loss(e, veta))
 
     desc = "infdiff" if loss == "cm" else "infdiff_mse"
-    info = _train(model, lambda m, p, f, gen: diffusion_loss(m, p, f, noise, schedule, gen, loss), val_fn, tp, tf,
-                  cfg.train_steps, cfg.batch_size, cfg.lr, cfg.val_every, cfg.train_seed, workdir, desc)
+    info = _train(model, lambda m, p, f, gen, rows: diffusion_loss(m, p, f, noise, schedule, gen, loss, rows), val_fn,
+                  tp, tf, cfg.train_steps, cfg.batch_size, cfg.lr, cfg.val_every, cfg.train_seed, workdir, desc, ctx)
     info["history"]["val_cm"] = val_cm[-len(info["history"]["val"]):]
-    model.eval()
+    model.cpu().eval()
     return model, info
 
 
-def train_lstm(cfg: ForecastConfig, splits: WindowSplits, workdir=None):
-    """Train the LSTM baseline with MSE on the same z-scored windows; returns (model, info)."""
+def train_lstm(cfg: ForecastConfig, splits: WindowSplits, workdir=None, device=None):
+    """Train the LSTM baseline with MSE on the same z-scored windows; returns (model, info) (data parallel and
+    `device` as in `train_infdiff`)."""
+    ctx = distributed.setup(device)
     torch.set_num_threads(1)
     model = make_lstm(cfg, splits.train.past.shape[-1])
     tp, tf = _tensors(splits, "train")
     vp, vf = _tensors(splits, "val")
+    if ctx.device.type != "cpu":
+        model, tp, tf, vp, vf = (x.to(ctx.device) for x in (model, tp, tf, vp, vf))
 
     @torch.no_grad()
     def val_fn(m):
         return mse_loss(m(vp), vf)
 
-    info = _train(model, lambda m, p, f, gen: mse_loss(m(p), f), val_fn, tp, tf, cfg.lstm_steps, cfg.batch_size,
-                  cfg.lstm_lr, cfg.val_every, cfg.train_seed, workdir, "lstm")
-    model.eval()
+    info = _train(model, lambda m, p, f, gen, rows: mse_loss(m(p[rows]), f[rows]), val_fn, tp, tf, cfg.lstm_steps,
+                  cfg.batch_size, cfg.lstm_lr, cfg.val_every, cfg.train_seed, workdir, "lstm", ctx)
+    model.cpu().eval()
     return model, info
 
 

@@ -38,6 +38,7 @@ import numpy as np
 import torch
 
 from ..diffusion import q_sample
+from ..experiments import distributed
 from ..experiments.artifacts import Checkpointer, cached
 from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
@@ -290,7 +291,7 @@ HISTORY_KEYS = ("epoch", "step", "train_loss", "val_loss", "val_mse", "ema_val_l
 
 def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None = None, show_progress: bool = True,
                  log: Callable[[str], None] | None = None, max_steps_this_call: int | None = None,
-                 max_wall_s: float | None = None) -> TrainResult:
+                 max_wall_s: float | None = None, device: str | torch.device | None = None) -> TrainResult:
     """Train (or resume) one arm in `workdir`; returns the EMA policy, saved as ``workdir/policy.pt``.
 
     `data` is a demonstration dict (states, actions, episode_ends); default `load_demonstrations(cfg.dataset)`.
@@ -299,7 +300,17 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     History (one entry per epoch and one at the end): epoch, step, train_loss (mean of the arm's loss over the
     epoch's batches), val_loss / val_mse (raw weights) and ema_val_loss / ema_val_mse (EMA weights) on the fixed
     held-out draw, lr, wall_s (training time so far).
+
+    Data parallel (`experiments.distributed`): under ``torchrun --nproc_per_node N`` (or in any joined process group)
+    each rank trains a `DistributedDataParallel` replica on its shard of every global batch of `batch_size` (which
+    N must divide): the same epoch permutation and the same draws of steps and noise for the whole batch on every
+    rank, of which a rank keeps rows [r B/N, (r+1) B/N), so N ranks take the steps one process with batch B takes.
+    Rank 0 keeps the EMA, validates, checkpoints and logs; a checkpoint resumes on any world size. `device`:
+    None is the CPU for one process and the local GPU under NCCL; 'auto', 'cpu', 'cuda', 'cuda:<i>'. The random
+    draws are made on the CPU whatever the device, so the data and noise order does not depend on it.
     """
+    ctx = distributed.setup(device)
+    dev = ctx.device
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     data = load_demonstrations(cfg.dataset) if data is None else data
@@ -318,9 +329,13 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
 
     val = validation_draw(cfg, policy, val_ds)
     pick = val[0]
+    if dev.type != "cpu":
+        policy.to(dev)
+        obs_n, act_n = obs_n.to(dev), act_n.to(dev)
+        val = tuple(v.to(dev) for v in val)
 
     model = policy.model
-    ema = copy.deepcopy(model).requires_grad_(False)
+    ema = copy.deepcopy(model).requires_grad_(False) if ctx.is_main else None  # the EMA lives on rank 0
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.95, 0.999), eps=1e-8,
                             weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, cosine_with_warmup(cfg.warmup_steps, cfg.steps))
@@ -329,11 +344,12 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     n = len(train_ds)
     B = min(cfg.batch_size, n)
     spe = max(1, n // B)  # steps per epoch (drop the last partial batch)
+    rows = distributed.shard(B, ctx.rank, ctx.world_size)  # this rank's rows of every batch (all of them for one)
     history: dict[str, list] = {k: [] for k in HISTORY_KEYS}
     acc = [0.0, 0]  # running sum and count of the current epoch's batch losses
     wall0 = 0.0
     ckpt = Checkpointer(workdir)
-    step, state = ckpt.load()
+    step, state = distributed.load_checkpoint(ckpt, ctx)  # read on rank 0, sent to every rank
     cfg_json = json.loads(cfg.to_json())
     if state is not None:
         if state.get("config") != cfg_json:
@@ -342,18 +358,27 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
             raise ValueError(f"checkpoint {ckpt.path} was written by another config (fields differ: {diff}); "
                              "use another workdir or delete the checkpoint")
         model.load_state_dict(state["model"])
-        ema.load_state_dict(state["ema"])
+        if ema is not None:
+            ema.load_state_dict(state["ema"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         gen.set_state(state["generator"])
         history = {k: list(state["history"].get(k, [])) for k in HISTORY_KEYS}
         acc = [float(state["acc"][0]), int(state["acc"][1])]
         wall0 = float(state["wall_s"])
-    say = log or (lambda s: None)
+    net = distributed.wrap(model, ctx)  # DDP for several ranks (averages the gradients); the model for one
+    say = distributed.main_only(log, ctx) or (lambda s: None)
     say(f"{cfg.arm}: {n} training windows from {len(train_eps)} episodes, {len(pick)} validation windows from "
-        f"{len(val_eps)} episodes; batch {B}, {spe} steps/epoch; " + (f"resuming at step {step}" if step else "start"))
+        f"{len(val_eps)} episodes; batch {B}"
+        + (f" = {ctx.world_size} ranks x {B // ctx.world_size} ({ctx.backend})" if ctx.distributed else "")
+        + f", {spe} steps/epoch; " + (f"resuming at step {step}" if step else "start"))
+    if ctx.distributed and log is not None:
+        log(distributed.rank_seeds_line(ctx, B, {"init seed": cfg.seed, "batch generator seed": cfg.seed + 1,
+                                                 "epoch permutation seed": f"{cfg.seed} * 1000003 + epoch"}))
 
     def save_ckpt(k: int, wall: float) -> None:
+        if not ctx.is_main:
+            return
         ckpt.save(k, model=model, ema=ema, optimizer=opt.state_dict(), scheduler=sched.state_dict(),
                   generator=gen.get_state(), history=history, acc=list(acc), wall_s=wall, config=cfg_json)
 
@@ -361,6 +386,7 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     t_start = time.perf_counter()
     perm, perm_epoch = None, -1
     final_step = step
+    show_progress = show_progress and ctx.is_main
     bar = (progress(range(step, stop), desc=f"pusht-train {cfg.arm}", total=cfg.steps, initial=step)
            if show_progress else range(step, stop))
     model.train()
@@ -368,32 +394,40 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
         epoch, pos = divmod(k, spe)
         if epoch != perm_epoch:
             perm, perm_epoch = _epoch_perm(cfg.seed, epoch, n), epoch
-        idx = perm[pos * B:(pos + 1) * B]
-        x0, cond = act_n[idx], obs_n[idx]
+        idx = perm[pos * B:(pos + 1) * B]  # the global batch; the steps and noise are drawn for all of it
         t = torch.randint(0, cfg.num_train_timesteps, (len(idx),), generator=gen)
-        xt, eta = q_sample(x0, t, policy.noise, policy.schedule, generator=gen)
-        loss = loss_fn(policy.noise_from_output(model(xt, t, policy.condition(cond))), eta)
+        eta = policy.noise.sample((len(idx), *act_n.shape[1:]), generator=gen).to(act_n.dtype)
+        idx, t, eta = idx[rows], t[rows].to(dev), eta[rows].to(dev)  # this rank's shard (all rows for one rank)
+        x0, cond = act_n[idx], obs_n[idx]
+        xt, eta = q_sample(x0, t, policy.noise, policy.schedule, eta=eta)
+        loss = loss_fn(policy.noise_from_output(net(xt, t, policy.condition(cond))), eta)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         sched.step()
-        ema_update(ema, model, ema_decay(k, cfg.ema_power, cfg.ema_max))
+        if ema is not None:
+            ema_update(ema, model, ema_decay(k, cfg.ema_power, cfg.ema_max))
         loss_v = float(loss.detach())
+        if ctx.distributed:
+            loss_v = distributed.all_reduce_mean([loss_v], ctx)[0]  # the global batch's loss
         acc[0] += loss_v
         acc[1] += 1
         if show_progress and hasattr(bar, "set_postfix"):
             bar.set_postfix(loss=f"{loss_v:.4f}", epoch=epoch)
         done = k + 1
-        if pos == spe - 1 or done == cfg.steps:
+        if (pos == spe - 1 or done == cfg.steps) and ctx.is_main:
             wall = wall0 + time.perf_counter() - t_start
             vl, vm = _validate(model, policy, val, loss_fn)
             el, em = _validate(ema, policy, val, loss_fn)
             for key, v in zip(HISTORY_KEYS, (epoch, done, acc[0] / max(acc[1], 1), vl, vm, el, em,
                                              sched.get_last_lr()[0], wall)):
                 history[key].append(v)
-            acc = [0.0, 0]
             model.train()
+        if pos == spe - 1 or done == cfg.steps:
+            acc = [0.0, 0]
         out_of_time = max_wall_s is not None and time.perf_counter() - t_start > max_wall_s
+        if ctx.distributed and max_wall_s is not None:
+            out_of_time = distributed.any_rank(out_of_time, ctx)  # every rank stops at the same step
         if done % cfg.checkpoint_every == 0 or done == stop or out_of_time:
             save_ckpt(done, wall0 + time.perf_counter() - t_start)
         final_step = done
@@ -402,9 +436,15 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     if hasattr(bar, "close"):
         bar.close()
     wall = wall0 + time.perf_counter() - t_start
-    model.load_state_dict(ema.state_dict())  # the deployed policy is the EMA
+    if dev.type != "cpu":
+        policy.cpu()
+    if ema is not None:
+        model.load_state_dict(ema.state_dict())  # the deployed policy is the EMA
     policy.eval()
-    path = policy.save(workdir / "policy.pt")
+    path = policy.save(workdir / "policy.pt") if ctx.is_main else workdir / "policy.pt"
+    if ctx.distributed:  # rank 0's EMA weights and history on every rank
+        history, weights = distributed.broadcast_object((history, model.state_dict()) if ctx.is_main else None, ctx)
+        model.load_state_dict(weights)
     sps = (final_step - step) * B / (wall - wall0) if wall > wall0 else float("nan")  # this call's rate
     say(f"{cfg.arm}: step {final_step}/{cfg.steps}, wall {wall:.0f} s, {sps:.0f} samples/s; saved {path}")
     return TrainResult(policy=policy, history=history, policy_path=path, wall_s=wall, samples_per_s=sps,
