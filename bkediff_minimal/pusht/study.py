@@ -16,6 +16,11 @@ summarizes the finished units and `record` writes the recorded result under ``re
 the best seed's weights of the white-MSE and colored-CM arms, provenance, claim records). Rollouts run
 ``max_steps`` (400) steps; the score of the paper's protocol is the max reward over the first ``score_steps``
 (300): the first 300 steps of a 400-step rollout are the 300-step rollout, so one run gives both (P11).
+
+On GPUs (`placement`): ``per-device`` gives every GPU its own worker (one unit per device at a time, claimed from the
+shared plan as above); ``across`` trains one unit at a time data parallel over all of them (``torchrun``, NCCL;
+`experiments.distributed`), rank 0 then evaluating it. Without a GPU both fall back to the CPU: ``--jobs`` workers,
+or one unit across ``--jobs`` gloo processes. Rollouts and residuals always run on the CPU.
 """
 from __future__ import annotations
 
@@ -27,7 +32,7 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, ClassVar
 
@@ -94,10 +99,11 @@ class PushTStudyConfig(ExperimentConfig):
     residual_steps: tuple = (10, 50)
     residual_probes: int = 4
     residual_seed: int = 0
+    eval_batch_size: int = 1  # episodes stepped in lockstep (1: one by one, as the recorded study ran)
     SIZES: ClassVar[dict] = {
         "ci": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="ci", n_episodes=2, max_steps=24,
                    score_steps=16, samplers=("ddim3-eta1", "ddim3"), residual_steps=(10,), residual_probes=1),
-        "book": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="book"),
+        "book": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="book", eval_batch_size=50),
         "full": {},
         "paper": dict(plan=PAPER_PLAN, train_profile="paper", samplers=("ddpm100", "ddim10")),
     }
@@ -190,25 +196,33 @@ def episode_metrics(ev: dict, score_steps: int) -> dict:
                 score_long=float(np.nanmax(rewards, axis=1).mean()), success_rate_long=float((success_step > 0).mean()))
 
 
-def _train_stage(cfg: PushTStudyConfig, arm: str, seed: int, work: Path, data, log, max_wall_s) -> dict | None:
+def _train_stage(cfg: PushTStudyConfig, arm: str, seed: int, work: Path, data, log, max_wall_s,
+                 device=None) -> dict | None:
     import torch
 
+    from ..experiments import distributed
     from .train import train_policy
 
+    ctx = distributed.setup(device)
     tcfg = cfg.train_config(arm, seed)
     path = work / "train.json"
     if path.exists():
         return json.loads(path.read_text())
     peak = matmul_peak_gflops()
-    r = train_policy(tcfg, work, data=data, show_progress=log is print, log=log, max_wall_s=max_wall_s)
+    r = train_policy(tcfg, work, data=data, show_progress=log is print, log=log, max_wall_s=max_wall_s,
+                     device=ctx.device)
     if r.step < tcfg.steps:
         return None  # out of time this sitting; the checkpoint is kept
+    if not ctx.is_main:
+        return {}  # rank 0 records the unit
     flops = training_flops_per_sample(r.policy)
     out = dict(arm=arm, seed=seed, config=json.loads(tcfg.to_json()), history=r.history, wall_s=r.wall_s,
                samples_per_s=r.samples_per_s, samples=tcfg.steps * tcfg.batch_size, flops_per_sample=flops,
                train_tflop=flops * tcfg.steps * tcfg.batch_size / 1e12, matmul_peak_gflops=peak,
                fraction_of_peak=flops * tcfg.steps * tcfg.batch_size / max(r.wall_s, 1e-9) / (peak * 1e9),
                torch_threads=torch.get_num_threads(), host=socket.gethostname(), load_avg=os.getloadavg())
+    if ctx.distributed or ctx.device.type != "cpu":  # matmul_peak_gflops is the CPU's: fraction_of_peak is not
+        out.update(device=str(ctx.device), world_size=ctx.world_size, backend=ctx.backend)
     _jdump(path, out)
     return out
 
@@ -223,7 +237,8 @@ def _eval_stage(cfg: PushTStudyConfig, work: Path, sampler: str) -> dict:
     sp = parse_sampler(sampler)
     factory = policy_factory(work / "policy.pt", sp["sampler"], sp["num_inference_steps"], sp["ddim_eta"],
                              return_info=True)
-    ecfg = PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, n_workers=1)
+    ecfg = PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, n_workers=1,
+                           batch_size=cfg.eval_batch_size)
     ev = evaluate(factory, ecfg, record_states=True, desc=f"eval {work.name} {sampler}")
     m = episode_metrics(ev, cfg.score_steps)
     drift = _pad([[d.get("drift_mean", np.nan) for d in calls] for calls in ev["diagnostics"]])
@@ -286,17 +301,24 @@ def _diag_stage(cfg: PushTStudyConfig, work: Path, sampler: str) -> dict:
 
 
 def run_unit(cfg: PushTStudyConfig, arm: str, seed: int, work: str | Path, data: dict | None = None,
-             log: Callable[[str], None] | None = None, max_wall_s: float | None = None) -> dict | None:
+             log: Callable[[str], None] | None = None, max_wall_s: float | None = None,
+             device: str | None = None) -> dict | None:
     """Train, evaluate and diagnose one (arm, seed) in `work`; every stage resumes or is skipped when done.
 
-    Returns the unit's summary (`load_unit`), or None if training stopped at `max_wall_s` (call again).
+    Returns the unit's summary (`load_unit`), or None if training stopped at `max_wall_s` (call again). `device`
+    trains there (`train.train_policy`); in a process group (torchrun) the training is data parallel and rank 0
+    alone evaluates and diagnoses (the other ranks return None after training).
     """
+    from ..experiments import distributed
+
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
     done = work / "done"
     if done.exists():
         return load_unit(work)
-    if _train_stage(cfg, arm, seed, work, data, log, max_wall_s) is None:
+    if _train_stage(cfg, arm, seed, work, data, log, max_wall_s, device) is None:
+        return None
+    if not distributed.current().is_main:
         return None
     for s in cfg.samplers:
         _eval_stage(cfg, work, s)
@@ -380,10 +402,11 @@ def _release(work: Path) -> None:
 
 
 def run_plan(cfg: PushTStudyConfig, root: str | Path, log: Callable[[str], None] = print,
-             max_wall_s: float | None = None) -> int:
+             max_wall_s: float | None = None, device: str | None = None) -> int:
     """Work through `cfg.plan` in order, skipping finished units and units another process holds.
 
     Returns the number of units this call finished. `max_wall_s` bounds the whole call (training checkpoints).
+    `device`: where the units train (None: the CPU).
     """
     from .train import load_demonstrations
 
@@ -401,13 +424,94 @@ def run_plan(cfg: PushTStudyConfig, root: str | Path, log: Callable[[str], None]
             if left is not None and left <= 0:
                 break
             log(f"[{time.strftime('%H:%M:%S')}] unit {u}: start (pid {os.getpid()})")
-            r = run_unit(cfg, arm, seed, work, data=data, log=log, max_wall_s=left)
+            r = run_unit(cfg, arm, seed, work, data=data, log=log, max_wall_s=left, device=device)
             if r is None:
                 log(f"unit {u}: out of time, checkpoint kept")
                 break
             ev = r["eval"][cfg.samplers[0]]
             log(f"[{time.strftime('%H:%M:%S')}] unit {u}: done, score {ev['score']:.3f}, success "
                 f"{ev['success_rate']:.2f}, train {r['train']['wall_s']:.0f} s")
+            n += 1
+        finally:
+            _release(work)
+    return n
+
+
+# ------------------------------------------------------------------------------------------ devices
+PLACEMENTS = ("per-device", "across")
+
+
+@dataclass(frozen=True)
+class Worker:
+    """One worker of a study run: the device its units train on, the number of processes that train each unit
+    (data parallel, > 1 only for ``across``) and the environment it runs with (``CUDA_VISIBLE_DEVICES``). CPU
+    workers train on one thread per process."""
+
+    device: str = "cpu"
+    nproc: int = 1
+    env: dict = field(default_factory=dict)
+
+
+def placement(mode: str, n_gpus: int, jobs: int = 1) -> list[Worker]:
+    """The workers of a study run on a machine with `n_gpus` GPUs.
+
+    ``per-device``: one worker per GPU, each seeing only its GPU (``CUDA_VISIBLE_DEVICES``) and training one unit at
+    a time on it, the units claimed from the shared plan; with no GPU, `jobs` CPU workers of one thread each (the
+    CPU study). ``across``: one worker that trains each unit data parallel over all `n_gpus` GPUs (one process per
+    GPU, NCCL); with no GPU, over `jobs` CPU processes of one thread each (gloo), or in this process for ``jobs=1``.
+    """
+    if mode not in PLACEMENTS:
+        raise ValueError(f"placement={mode!r}; expected one of {PLACEMENTS}")
+    n_gpus, jobs = int(n_gpus), int(jobs)
+    if n_gpus < 0 or jobs < 1:
+        raise ValueError(f"need n_gpus >= 0 and jobs >= 1, got {n_gpus}, {jobs}")
+    if mode == "per-device":
+        if n_gpus:
+            return [Worker("cuda:0", 1, {"CUDA_VISIBLE_DEVICES": str(i)}) for i in range(n_gpus)]
+        return [Worker("cpu", 1, {}) for _ in range(jobs)]
+    if n_gpus:
+        return [Worker("cuda", n_gpus, {"CUDA_VISIBLE_DEVICES": ",".join(str(i) for i in range(n_gpus))})]
+    return [Worker("cpu", jobs, {})]
+
+
+def unit_command(profile: str, root: str | Path, unit: str, worker: Worker,
+                 max_minutes: float | None = None) -> list[str]:
+    """The command that trains, evaluates and diagnoses one unit with `worker`: ``torchrun --standalone
+    --nproc-per-node <nproc> -m bkediff_minimal pusht-study --unit <unit> ...`` (plain python for one process)."""
+    launcher = ([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(worker.nproc)]
+                if worker.nproc > 1 else [sys.executable])
+    cmd = launcher + ["-m", "bkediff_minimal", "pusht-study", "--profile", profile, "--root", str(root), "--unit",
+                      str(unit), "--device", worker.device, "--no-record"]
+    if max_minutes is not None:
+        cmd += ["--max-minutes", f"{max_minutes:.6g}"]
+    return cmd
+
+
+def run_plan_across(cfg: PushTStudyConfig, root: str | Path, profile: str, worker: Worker,
+                    log: Callable[[str], None] = print, max_wall_s: float | None = None) -> int:
+    """`run_plan` with each unit trained data parallel over `worker.nproc` processes (`unit_command`), one unit at a
+    time; this process holds the unit's lock while its job runs. Returns the number of units finished."""
+    root = Path(root)
+    t0 = time.perf_counter()
+    n = 0
+    for u in cfg.plan:
+        arm, seed = parse_unit(u)
+        work = root / unit_name(arm, seed)
+        if (work / "done").exists() or not _claim(work):
+            continue
+        try:
+            left = None if max_wall_s is None else max_wall_s - (time.perf_counter() - t0)
+            if left is not None and left <= 0:
+                break
+            cmd = unit_command(profile, root, u, worker, None if left is None else left / 60)
+            log(f"[{time.strftime('%H:%M:%S')}] unit {u}: start on {worker.nproc} x {worker.device}")
+            rc = subprocess.run(cmd, env={**os.environ, **worker.env}).returncode
+            if rc != 0:
+                raise RuntimeError(f"unit {u}: {' '.join(cmd)} exited with {rc}")
+            if not (work / "done").exists():
+                log(f"unit {u}: out of time, checkpoint kept")
+                break
+            log(f"[{time.strftime('%H:%M:%S')}] unit {u}: done")
             n += 1
         finally:
             _release(work)
