@@ -195,7 +195,12 @@ def train_lstm(cfg: ForecastConfig, splits: WindowSplits, workdir=None, device=N
 
 
 def train_forecasters(cfg: ForecastConfig, refresh: bool = False) -> dict:
-    """Train both forecasters on the same windows (cached: weights in ``result['_dir']``, histories, timings)."""
+    """Train both forecasters on the same windows (cached: weights in ``result['_dir']``, histories, timings).
+
+    One process only: under torchrun call `train_lstm` / `train_infdiff` with a workdir."""
+    if distributed.current().distributed:  # the cache's lock would hold the other ranks outside the collectives
+        raise RuntimeError("train_forecasters runs in one process; under torchrun call train_lstm / train_infdiff "
+                           "with a workdir")
 
     def compute(work: Path) -> dict:
         splits, _ = make_splits(cfg)

@@ -344,8 +344,13 @@ def load_unit(work: str | Path) -> dict:
 
 
 def run_unit_cached(cfg: PushTStudyConfig, arm: str, seed: int, show_progress: bool = True) -> dict:
-    """`run_unit` through the artifact cache (for the book's live run): key = config, arm, seed, source."""
+    """`run_unit` through the artifact cache (for the book's live run): key = config, arm, seed, source. One
+    process only (under torchrun: `run_unit`)."""
+    from ..experiments import distributed
     from ..experiments.artifacts import cached
+
+    if distributed.current().distributed:  # the cache's lock would hold the other ranks outside the collectives
+        raise RuntimeError("run_unit_cached runs in one process; under torchrun call run_unit")
 
     def compute(work: Path) -> dict:
         run_unit(cfg, arm, seed, work, log=print if show_progress else None)

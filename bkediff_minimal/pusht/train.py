@@ -457,7 +457,11 @@ def train_cached(cfg: PolicyTrainConfig, data: dict | None = None, show_progress
 
     Returns the cached dict: history arrays, ``wall_s``, ``samples_per_s`` and ``policy_path`` (load it with
     `DiffusionPolicy.load`). An interrupted run resumes from its checkpoint in the cache's working folder.
+    One process only: under torchrun use `train_policy` with a workdir (or the pusht-train command).
     """
+    if distributed.current().distributed:  # the cache's lock would hold the other ranks outside the collectives
+        raise RuntimeError("train_cached runs in one process; under torchrun call train_policy with a workdir "
+                           "(or the pusht-train command)")
     data = load_demonstrations(cfg.dataset) if data is None else data
     key = {"config": json.loads(cfg.to_json()), "data": dataset_fingerprint(data)}
 
