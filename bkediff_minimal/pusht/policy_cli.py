@@ -37,6 +37,9 @@ def _train_args(p: argparse.ArgumentParser) -> None:
                    help="stop after this many minutes in this sitting (checkpointed; rerun to continue)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's; use 1 when other work shares the cores)")
+    p.add_argument("--device", default="auto",
+                   help="auto (the local GPU if there is one, else the CPU), cpu, cuda or cuda:<i>; under torchrun "
+                        "each rank takes its local GPU (NCCL) or the CPU (gloo) (default auto)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -55,11 +58,21 @@ def _train_run(args: argparse.Namespace) -> int:
     cfg = PolicyTrainConfig.for_profile(args.profile, **overrides)
     out = Path(args.out)
     work = Path(args.workdir) if args.workdir else out.with_name(out.name + ".work")
-    print(cfg.describe(args.profile))
-    print(f"workdir: {work} (rerun the same command to resume)", flush=True)
+    from ..experiments import distributed
+
+    try:  # one process, or one rank of a torchrun job (data parallel; experiments.distributed)
+        ctx = distributed.init(args.device)
+    except ValueError as e:
+        raise SystemExit(f"--device {args.device}: {e}") from None
+    distributed.print_once(cfg.describe(args.profile), ctx=ctx)  # the config once, from rank 0
+    distributed.print_once(f"workdir: {work} (rerun the same command to resume"
+                           + (f", on any number of ranks dividing the batch {cfg.batch_size}" if ctx.distributed
+                              else "") + ")", ctx=ctx, flush=True)
     r = train_policy(cfg, work, show_progress=not args.no_progress, log=lambda s: print(s, flush=True),
                      max_steps_this_call=args.stop_after,
-                     max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes)
+                     max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes, device=ctx.device)
+    if not ctx.is_main:  # rank 0 writes the outputs and reports
+        return 0
     h = r.history
     if r.step < cfg.steps:
         print(f"stopped at step {r.step} of {cfg.steps}; rerun the same command to continue")
@@ -118,6 +131,32 @@ def _study_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record", action="store_true",
                    help="write the finished units as the recorded result under results/pusht/ and exit")
     p.add_argument("--no-record", action="store_true", help="do not record after the plan finishes")
+    p.add_argument("--placement", choices=("per-device", "across"), default="per-device",
+                   help="per-device: one unit per GPU at a time, every GPU its own worker; across: one unit at a time "
+                        "trained data parallel over all GPUs (torchrun). Without a GPU: --jobs CPU workers, or one "
+                        "unit across --jobs gloo processes (default per-device)")
+    p.add_argument("--gpus", type=int, default=None, help="GPUs to use (default: every visible one; 0: the CPU)")
+    p.add_argument("--unit", default=None, help=argparse.SUPPRESS)  # a worker's job: this one unit
+    p.add_argument("--device", default=None, help=argparse.SUPPRESS)  # a worker's device
+
+
+def _study_unit(cfg, root: Path, args: argparse.Namespace) -> int:
+    """One unit (``--unit``), in one process or as one rank of a torchrun job (`study.run_plan_across`)."""
+    import torch
+
+    from ..experiments import distributed
+    from .study import parse_unit, run_unit, unit_name
+
+    try:
+        arm, seed = parse_unit(args.unit)
+    except ValueError as e:
+        raise SystemExit(f"--unit {args.unit}: {e}") from None
+    ctx = distributed.init(args.device or "auto")
+    if ctx.device.type == "cpu":
+        torch.set_num_threads(1)
+    run_unit(cfg, arm, seed, root / unit_name(arm, seed), log=print,
+             max_wall_s=None if args.max_minutes is None else 60 * args.max_minutes, device=ctx.device)
+    return 0
 
 
 def _study_run(args: argparse.Namespace) -> int:
@@ -141,19 +180,39 @@ def _study_run(args: argparse.Namespace) -> int:
         return 0
     if args.jobs < 1:
         raise SystemExit(f"--jobs must be >= 1, got {args.jobs}")
+    if args.unit is not None:
+        return _study_unit(cfg, root, args)
     print(cfg.describe(profile))
     print(f"work folder: {root} (rerun the same command to resume; --status shows progress)", flush=True)
-    if args.jobs == 1:
-        import torch
+    import os
 
-        torch.set_num_threads(1)
-        run_plan(cfg, root, max_wall_s=None if args.max_minutes is None else 60 * args.max_minutes)
-    else:
+    import torch
+
+    from .study import placement, run_plan_across
+
+    max_wall_s = None if args.max_minutes is None else 60 * args.max_minutes
+    gpus = torch.cuda.device_count()
+    if args.gpus is not None:
+        if not 0 <= args.gpus <= gpus:
+            raise SystemExit(f"--gpus must lie in [0, {gpus}] (the visible GPUs), got {args.gpus}")
+        gpus = args.gpus
+    workers = [None] if args.device is not None else placement(args.placement, gpus, args.jobs)
+    if args.device is not None or (len(workers) == 1 and workers[0].nproc == 1):  # this process works the plan
+        device = args.device or workers[0].device
+        if device == "cpu":
+            torch.set_num_threads(1)
+        run_plan(cfg, root, max_wall_s=max_wall_s, device=device)
+    elif len(workers) == 1:  # --placement across: one unit at a time over all devices
+        print(f"placement across: each unit trains on {workers[0].nproc} x {workers[0].device}", flush=True)
+        run_plan_across(cfg, root, profile, workers[0], max_wall_s=max_wall_s)
+    else:  # workers side by side, one per GPU (or --jobs on the CPU)
+        if gpus:
+            print(f"placement per-device: {len(workers)} workers, one per GPU", flush=True)
         cmd = [sys.executable, "-m", "bkediff_minimal", "pusht-study", "--profile", profile, "--jobs", "1",
                "--root", str(root), "--no-record"]
         if args.max_minutes is not None:
             cmd += ["--max-minutes", str(args.max_minutes)]
-        procs = [subprocess.Popen(cmd) for _ in range(args.jobs)]
+        procs = [subprocess.Popen(cmd + ["--device", w.device], env={**os.environ, **w.env}) for w in workers]
         codes = [p.wait() for p in procs]
         if any(codes):
             print(f"worker exit codes {codes}")
