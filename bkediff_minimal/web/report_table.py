@@ -12,7 +12,7 @@ import re
 
 COLUMNS = ("id", "claim", "paper", "measured", "status")
 # column widths (the status column is sized for the longest badge, "ill-defined in the paper")
-_WIDTHS = ("3.2em", None, "17%", "27%", "8.6em")
+_WIDTHS = ("3.2em", None, "17%", "27%", "9.4em")
 
 
 def status_parts(status: str) -> tuple[str, str]:
