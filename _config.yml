@@ -3,7 +3,7 @@ title: "Kolmogorov Regression for Robust Diffusion Policies: a reproduction"
 author: the bkediff_minimal developers
 copyright: "2026"
 only_build_toc_files: true
-exclude_patterns: [".venv/*", "_build/*", "_artifacts/*", "results/*", "tests/*", "benchmarks/*", "notes/*", "bkediff_minimal/*", ".pytest_cache/*", ".ci/*", "README.md", "**.ipynb_checkpoints"]
+exclude_patterns: [".venv/*", "_build/*", "_artifacts/*", "results/*", "tests/*", "benchmarks/*", "docs/*", "bkediff_minimal/*", ".pytest_cache/*", ".ci/*", "README.md", "CONTRIBUTING.md", "**.ipynb_checkpoints"]
 
 execute:
   # Jupyter Book's cache keys on cell source only; the library's artifact cache (_artifacts/) keys on config and

@@ -1,6 +1,6 @@
 """DDPM with colored noise: schedule, forward marginal, posterior, and the DDPM / DDIM / Algorithm-1 samplers.
 
-Conventions (DESIGN.md, "Mathematical conventions"). A clean chunk x_0 of shape (B, t_p, d) is noised by
+Conventions (docs/DESIGN.md, "Mathematical conventions"). A clean chunk x_0 of shape (B, t_p, d) is noised by
 
     x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eta,       eta = L xi ~ N(0, C),  C = K (x) I_d      (forward marginal)
 

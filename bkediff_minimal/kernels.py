@@ -37,7 +37,7 @@ def _check_positive(name: str, value: float) -> float:
 
 
 def time_grid(t_p: int) -> np.ndarray:
-    """The uniform grid t_i = i / (t_p - 1), i = 0..t_p-1, on [0, 1] (DESIGN.md convention)."""
+    """The uniform grid t_i = i / (t_p - 1), i = 0..t_p-1, on [0, 1] (docs/DESIGN.md, "Mathematical conventions")."""
     if int(t_p) != t_p or t_p < 2:
         raise ValueError(f"t_p must be an integer >= 2, got {t_p!r}")
     return np.linspace(0.0, 1.0, int(t_p))

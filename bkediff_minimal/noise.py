@@ -1,11 +1,11 @@
 """Gaussian forward and reverse noise: white (standard DDPM) and colored (substitutions I and III).
 
 A noise object fixes the covariance C of one noise draw over the t_p time points of a trajectory; channels
-(action dimensions, stations) are independent, C = K (x) I (DESIGN.md). With the lower Cholesky factor L of
-C = K + jitter I, a colored draw is eta = L xi with xi ~ N(0, I) (substitution I in the forward process and
-substitution III in the reverse sampler), and `whiten` computes L^{-1} x by a triangular solve (the precision
-weighting of substitution II; never an explicit inverse). `WhiteNoise` is the same interface with L = I, so a
-training loop or sampler switches between the paper's arms by swapping the object.
+(action dimensions, stations) are independent, C = K (x) I (docs/DESIGN.md, "Mathematical conventions"). With
+the lower Cholesky factor L of C = K + jitter I, a colored draw is eta = L xi with xi ~ N(0, I) (substitution I in
+the forward process and substitution III in the reverse sampler), and `whiten` computes L^{-1} x by a triangular
+solve (the precision weighting of substitution II; never an explicit inverse). `WhiteNoise` is the same interface
+with L = I, so a training loop or sampler switches between the paper's arms by swapping the object.
 
 Tensors are laid out (..., t_p, channels): the time axis is -2, as in Diffusion Policy's (B, T, action_dim).
 """

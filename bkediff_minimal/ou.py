@@ -10,9 +10,10 @@ whose transition is Gaussian (claim T2; Itô's formula for e^{s/2} a_k):
     a_k(s) | a_k(0) ~ N(e^{-s/2} a_k(0), lambda_k (1 - e^{-s})),   stationary variance lambda_k.
 
 In function space this is X_s | X_0 ~ N(e^{-s/2} X_0, (1 - e^{-s}) C): the DDPM forward marginal with
-abar = e^{-s} (DESIGN.md). Here: the closed-form moments, an exact transition sampler, an Euler-Maruyama
-simulator (and the closed-form moments of the Euler-Maruyama chain, to check it against), and the passage between
-functions on the grid and their mode coefficients (`bkediff_minimal.spectra.MercerSpectrum`).
+abar = e^{-s} (docs/DESIGN.md, "Mathematical conventions"). Here: the closed-form moments, an exact transition
+sampler, an Euler-Maruyama simulator (and the closed-form moments of the Euler-Maruyama chain, to check it
+against), and the passage between functions on the grid and their mode coefficients
+(`bkediff_minimal.spectra.MercerSpectrum`).
 
 Arrays are numpy float64; a_0 of shape (..., n_modes) broadcasts against eigenvalues of shape (n_modes,).
 """

@@ -1,6 +1,6 @@
 """Kolmogorov residuals, Hutchinson traces with colored probes, and the inter-step drift of a reverse chain.
 
-Two operators (DESIGN.md, "The Kolmogorov residual"), both on functions of a chunk x of shape (B, t_p, d) and the
+Two operators (docs/DESIGN.md, "The Kolmogorov residual"), both on functions of a chunk x of shape (B, t_p, d) and the
 OU time s (dX = -X/2 ds + dW^C, abar = e^{-s}), C = K (x) I_d the noise covariance:
 
 * the paper's forward operator (eq. kolmogorov_residual / bke_constraint),

@@ -9,7 +9,7 @@ and its eigenproblem is the symmetric one
     W^{1/2} K W^{1/2} u_k = lambda_k u_k,      e_k(t_i) = u_k,i / sqrt(w_i),
 
 so that the eigenfunctions are orthonormal in the discrete L^2 inner product <f, g> = sum_i w_i f_i g_i, and the
-eigenvalues approximate the operator's: they do not grow with the resolution (DESIGN.md, "Mathematical
+eigenvalues approximate the operator's: they do not grow with the resolution (docs/DESIGN.md, "Mathematical
 conventions"). The raw Gram-matrix eigenvalues (`gram_eigenvalues`) are the other convention: they are about
 (n - 1) times larger on [0, 1] and grow with n. Every function here says which it uses.
 

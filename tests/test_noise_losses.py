@@ -65,7 +65,7 @@ def test_cm_loss_equals_precision_quadratic_form():
 
 
 def test_whitening_identity():
-    # ||L^{-1}(eta_hat - eta)||^2 = ||L^{-1} eta_hat - xi||^2 when eta = L xi (DESIGN.md)
+    # ||L^{-1}(eta_hat - eta)||^2 = ||L^{-1} eta_hat - xi||^2, eta = L xi (docs/DESIGN.md, "Mathematical conventions")
     noise = ColoredNoise(16)
     xi = torch.randn(4, 16, 2, dtype=torch.float64)
     eta = noise.color(xi)

@@ -6,7 +6,7 @@ The paper defines, "computed per-station k using only that station's local queue
     R^k(u_hat) := || d_s u_hat^k + < -x/2, grad_x u_hat^k >_H + 1/2 Tr[C Hess u_hat^k] ||_H,
 
 with u_hat never defined precisely. We use the reverse-time residual of the trained denoiser
-(`bkediff_minimal.residual.reverse_residual`, DESIGN.md "The Kolmogorov residual"): with h_theta(x, s) the
+(`bkediff_minimal.residual.reverse_residual`, docs/DESIGN.md, "The Kolmogorov residual"): with h_theta(x, s) the
 denoiser's posterior mean of the clean future given a noised one,
 
     R_rev[theta](x, s) = d_s h_theta - < x/2 - eta_theta / sqrt(1 - e^{-s}), grad h_theta > - 1/2 Tr(C Hess h_theta),

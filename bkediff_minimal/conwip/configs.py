@@ -1,4 +1,4 @@
-"""Experiment configs of the three CONWIP chapters, one size per profile (DESIGN.md, "Profiles").
+"""Experiment configs of the three CONWIP chapters, one size per profile (docs/DESIGN.md, "Profiles").
 
 The line itself is `LineConfig` at its defaults (the paper's line) with the config's ``warmup_steps``
 (``cfg.line_config()``); its defaults live in ``line.py``, whose source is part of every cache key.

@@ -44,7 +44,8 @@ from .datasets import WindowSplits, simulate_splits
 
 # ------------------------------------------------------------------------------------------- builders
 def forecast_noise(cfg: ForecastConfig) -> ColoredNoise:
-    """The forecaster's noise: Matérn-3/2 over the horizon grid t_i = i/(H-1) (DESIGN.md: l = 0.25, sigma^2 = 2)."""
+    """The forecaster's noise: Matérn-3/2 over the horizon grid t_i = i/(H-1), by default l = 0.25, sigma^2 = 2
+    (docs/DESIGN.md, "Mathematical conventions")."""
     return ColoredNoise(cfg.horizon, length_scale=cfg.length_scale, variance=cfg.variance)
 
 

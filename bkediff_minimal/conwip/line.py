@@ -1,5 +1,5 @@
 """The six-station CONWIP line as a SimPy discrete-event model (the paper's Appendix, "Manufacturing Flow
-Prediction and Certified Dispatch"; DESIGN.md, "Manufacturing line").
+Prediction and Certified Dispatch"; docs/DESIGN.md, "Manufacturing line").
 
 Interface (stable; the Hamilton-Jacobi safety filter builds on it)::
 
@@ -44,7 +44,7 @@ Dispatch = Callable[[float, np.ndarray], tuple]
 
 @dataclass(frozen=True)
 class LineConfig:
-    """Every parameter of the line; the defaults are the paper's line (DESIGN.md).
+    """Every parameter of the line; the defaults are the paper's line (docs/DESIGN.md, "Manufacturing line").
 
     ``service_rates()`` is ``base_rate`` at every station except ``bottleneck_index``, whose rate is
     ``bottleneck_factor`` times the slowest other station (the paper's ``mu_2 = 0.55 min_k mu_k``); give

@@ -1,6 +1,6 @@
 """Profiles and experiment configs.
 
-One environment variable, ``BKEDIFF_PROFILE``, picks the size of every experiment (DESIGN.md, "Profiles"):
+One environment variable, ``BKEDIFF_PROFILE``, picks the size of every experiment (docs/DESIGN.md, "Profiles"):
 
 * ``ci``: seconds per chapter; exercises code paths, numbers are not meaningful;
 * ``book`` (default): what the rendered book shows, sized for 2 CPU cores;

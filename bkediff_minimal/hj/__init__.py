@@ -1,4 +1,4 @@
-"""Hamilton-Jacobi reachability for certified dispatch (the paper's Appendix, "Experiment 3"; DESIGN.md,
+"""Hamilton-Jacobi reachability for certified dispatch (the paper's Appendix, "Experiment 3"; docs/DESIGN.md,
 "Hamilton-Jacobi safety filter").
 
 A tiny functional core in the style of hj_reachability, one module per concept:

@@ -9,9 +9,10 @@ nodes, dx = 0.25). Failure: q_c > 20 (deadlock: the whole WIP cap piled at the b
 is the signed distance to the failure set inside the safe region (in the corner q_c > 20, q_d < 1 it is not the
 Euclidean distance, which does not matter: only the sign and the zero level set are certified). Two dynamics:
 
-* **public example** (the example that accompanies the paper's HJ tool; DESIGN.md): u = (u1, u2) in {0, 1}^2
-  gates the *services* of S2 and S3,  q_c' = lambda - u1 mu_c,  q_d' = u1 mu_c - u2 mu_d,
-  lambda = 1.0, mu_c = 0.715, mu_d = 1.3. This is the model whose controls match the line's dispatch interface.
+* **public example** (the example that accompanies the paper's HJ tool; docs/DESIGN.md, "Hamilton-Jacobi safety
+  filter"): u = (u1, u2) in {0, 1}^2 gates the *services* of S2 and S3,  q_c' = lambda - u1 mu_c,
+  q_d' = u1 mu_c - u2 mu_d, lambda = 1.0, mu_c = 0.715, mu_d = 1.3. This is the model whose controls match the
+  line's dispatch interface.
 * **paper's text**: f = (lambda_in - mu_2 1[q_c > 0], mu_2 1[q_c > 0] - mu_3 1[q_d > 0]) has *no* control,
   although the text says u in {0, 1} "controls whether to release a new job into the system". We resolve it
   as written in words: u gates the *release*, q_c' = u lambda_in - mu_2 1[q_c > 0]

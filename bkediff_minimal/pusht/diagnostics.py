@@ -7,7 +7,7 @@ Policy's padding), normalize it with the policy's action normalizer, noise it to
 arm's own forward noise (x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) eta) and evaluate there:
 
 * ``rev``: ||R_rev[theta](x_t, s_t)||_H, the reverse-time Kolmogorov residual of the learned denoiser
-  (`residual.reverse_residual`, DESIGN.md "The Kolmogorov residual"), zero for an exact denoiser of *some* data
+  (`residual.reverse_residual`, docs/DESIGN.md, "The Kolmogorov residual"), zero for an exact denoiser of *some* data
   law with the arm's noise covariance C;
 * ``rev_cm``: the same residual field measured in the precision-weighted norm ||L^{-1} R|| / sqrt(t_p d) (the
   Cameron-Martin-type norm of the arm's noise; L = I for white noise), the paper's "precision-weighted residual";

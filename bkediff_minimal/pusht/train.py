@@ -77,10 +77,10 @@ class PolicyTrainConfig(ExperimentConfig):
     Sizes: ``ci`` a 70k-parameter net for a few steps on 4 demonstrations (code paths only); ``book`` the
     1.0M-parameter net (down_dims 32-64-128, the size that trains at ~1k samples/s on one core) for 1,600 steps
     (410k samples, 5-7 minutes); ``full`` the same net for 9,400 steps = 2.4M samples (Diffusion Policy's state
-    recipe, ~100 epochs of 200 demonstrations), recorded once (DESIGN.md "Recorded runs"); ``paper`` an
+    recipe, ~100 epochs of 200 demonstrations), recorded once (docs/DESIGN.md, "Recorded runs"); ``paper`` an
     ~8M-parameter net (P15) with the paper's lr 1e-4 and batch 256 for 50k steps (the paper gives no step count).
     The learning rate of ``book`` and ``full`` is 1e-3, not Diffusion Policy's 1e-4: the recipe sweep
-    (`benchmarks/pusht_recipe_sweep.py`, notes/pusht_recipe_sweep.md) found it better at every budget up to 1.2M
+    (`benchmarks/pusht_recipe_sweep.py`, docs/decisions/0001-pusht-recipe.md) found it better at every budget up to 1.2M
     samples for both the white-MSE and the xi-parameterized colored-CM arm.
     """
 
@@ -103,7 +103,7 @@ class PolicyTrainConfig(ExperimentConfig):
     num_train_timesteps: int = 100
     batch_size: int = 256
     steps: int = 1600
-    lr: float = 1e-3  # not DP's 1e-4: at <= 2.4M samples 1e-3 trains faster (notes/pusht_recipe_sweep.md)
+    lr: float = 1e-3  # not DP's 1e-4: at <= 2.4M samples 1e-3 trains faster (docs/decisions/0001-pusht-recipe.md)
     weight_decay: float = 1e-6
     warmup_steps: int = 100
     ema_power: float = 0.75
