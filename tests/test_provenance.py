@@ -163,6 +163,12 @@ def test_moved_function_leaves_the_study_verified_and_a_loss_constant_makes_it_s
     _edit(losses, ".mean()", ".mean() * 1.01")
     r = json.loads(_run_in(changed, CHECK))
     assert r["status"] == "stale" and r["suspects"] == ["bkediff_minimal.losses"], r
+    # the residual (the trace term of the reverse-time residual): only the residual stage breaks
+    _edit(losses, ".mean() * 1.01", ".mean()")
+    _edit(changed / "bkediff_minimal" / "residual.py", "R = d_s - drift - 0.5 * tr", "R = d_s - drift - 0.49 * tr")
+    r = json.loads(_run_in(changed, CHECK))
+    assert r["status"] == "stale" and r["stage"] == "residual", r
+    assert r["suspects"] == ["bkediff_minimal.residual"], r
 
 
 # ------------------------------------------------------------------------------------------ safe writes
