@@ -95,7 +95,6 @@ def load_arm(result: dict, arm: str, cfg: ToyDiffusionConfig) -> ConditionalUnet
 def run_toy(cfg: ToyDiffusionConfig, refresh: bool = False) -> dict:
     """Train the three arms and sample from each (cached). Keys: data, samples/<arm>, loss/<arm>, n_params,
     and samples/colored+CM@white-reverse (the CM model sampled with white reverse noise: substitution III off)."""
-    from . import diffusion, losses, nets, noise as noise_mod
 
     def compute(work: Path) -> dict:
         torch.manual_seed(cfg.seed)

@@ -32,8 +32,7 @@ from typing import Any
 import numpy as np
 import pymunk
 
-from .geometry import (AGENT_RADIUS, BAR, GOAL_POSE, STEM, SUCCESS_THRESHOLD, coverage as _coverage,
-                       reward_from_coverage)
+from .geometry import AGENT_RADIUS, BAR, GOAL_POSE, STEM, SUCCESS_THRESHOLD, coverage as _coverage, reward_from_coverage
 
 K_P = 100.0
 K_V = 20.0

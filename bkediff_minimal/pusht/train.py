@@ -10,9 +10,9 @@ the CM loss is then the MSE on xi, with the same minimiser and a well-conditione
 
 Recipe (Diffusion Policy's state notebook / low-dim workspace, Chi et al. 2023): epsilon prediction, uniform step
 t in [0, 100), AdamW (betas 0.95, 0.999, weight decay 1e-6; lr 1e-3 here, DP's 1e-4 in ``paper``), cosine
-learning-rate schedule with linear warm-up (diffusers' ``get_scheduler('cosine')``), and an EMA of the weights with DP's power-law decay
-``decay_k = min(1 - (1 + k)^-ema_power, ema_max)`` (k = number of previous EMA updates; ema_power 0.75,
-ema_max 0.9999), which is what is saved and evaluated.
+learning-rate schedule with linear warm-up (diffusers' ``get_scheduler('cosine')``), and an EMA of the weights
+with DP's power-law decay ``decay_k = min(1 - (1 + k)^-ema_power, ema_max)`` (k = number of previous EMA updates;
+ema_power 0.75, ema_max 0.9999), which is what is saved and evaluated.
 
 Bookkeeping: the run's folder holds a checkpoint (`experiments.Checkpointer`: weights, EMA, optimizer, schedule,
 random-generator state, history) written every `checkpoint_every` steps, so an interrupted run resumes exactly
