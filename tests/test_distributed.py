@@ -69,12 +69,12 @@ def _worker(out: str) -> int:
     return rc
 
 
-def _torchrun(nproc: int, args: list[str]) -> subprocess.Popen:
+def _torchrun(nproc: int, args: list[str], niceness: int = 0) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "1", "--nproc-per-node", str(nproc),
            "--master-addr", "127.0.0.1", "--master-port", str(distributed.free_port()), *args]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "BKEDIFF_PROGRESS": "0"}
     return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=(lambda: os.nice(niceness)) if niceness else None)
 
 
 def _finish(p: subprocess.Popen, timeout: float = 120) -> str:
@@ -211,7 +211,9 @@ def test_two_gloo_ranks_take_the_single_process_steps(single, tmp_path):
 
 def test_a_killed_two_rank_run_resumes_to_the_same_result(single, tmp_path):
     work = tmp_path / "killed"
-    p = _torchrun(2, ["-m", "bkediff_minimal", *TRAIN_ARGS, "--out", str(tmp_path / "p.pt"), "--workdir", str(work)])
+    # niced, so that this process notices the first checkpoint at once even on busy cores
+    p = _torchrun(2, ["-m", "bkediff_minimal", *TRAIN_ARGS, "--out", str(tmp_path / "p.pt"), "--workdir", str(work)],
+                  niceness=10)
     t0 = time.time()
     while not (work / "ckpt.pt").exists():  # kill the job (every process, SIGKILL) after its first checkpoint
         assert p.poll() is None and time.time() - t0 < 120, p.communicate()[0][-3000:]
@@ -221,7 +223,7 @@ def test_a_killed_two_rank_run_resumes_to_the_same_result(single, tmp_path):
     os.kill(p.pid, signal.SIGKILL)
     p.communicate()
     step = _state(work)["step"]
-    assert 0 < step < STEPS and not (work / "policy.pt").exists()  # killed mid-run
+    assert 0 < step < STEPS and not (work / "policy.pt").exists(), f"not killed mid-run (step {step})"
     shutil.copytree(work, tmp_path / "resume1")
 
     out = _finish(_torchrun(2, ["-m", "bkediff_minimal", *TRAIN_ARGS, "--out", str(tmp_path / "p.pt"),
