@@ -72,7 +72,7 @@ def _worker(out: str) -> int:
 def _torchrun(nproc: int, args: list[str], niceness: int = 0) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "1", "--nproc-per-node", str(nproc),
            "--master-addr", "127.0.0.1", "--master-port", str(distributed.free_port()), *args]
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "BKEDIFF_PROGRESS": "0"}
+    env = {"GLOO_SOCKET_IFNAME": "lo", **os.environ, "OMP_NUM_THREADS": "1", "BKEDIFF_PROGRESS": "0"}  # loopback
     return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True, preexec_fn=(lambda: os.nice(niceness)) if niceness else None)
 
