@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .errors import UserError
 from .kernels import matern_gram, stable_cholesky, time_grid
 
 
@@ -31,8 +32,14 @@ class GaussianNoise:
         L64 = torch.as_tensor(np.asarray(L, dtype=np.float64))
         if L64.ndim != 2 or L64.shape[0] != L64.shape[1]:
             raise ValueError(f"L must be a square matrix, got shape {tuple(L64.shape)}")
+        if not bool(torch.isfinite(L64).all()):
+            raise UserError("the noise factor L is not finite", "L", L64.numpy(), "finite entries")
         if not torch.allclose(L64, torch.tril(L64)):
             raise ValueError("L must be lower triangular (a Cholesky factor)")
+        d = torch.diagonal(L64).abs()
+        if not float(d.min()) > 1e-12 * float(d.max()):  # singular: `whiten` would divide by ~0
+            raise UserError("the noise factor L is singular", "min |diag(L)|", float(d.min()),
+                            f"every |L_ii| > 1e-12 max |L_ii| (max {float(d.max()):.3g})")
         self.name = name
         self.jitter = float(jitter)
         self.dtype = dtype

@@ -23,8 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
-from .experiments.artifacts import atomic_write_text
-from .experiments.config import current_profile
+from .errors import check_choice
+from .experiments.artifacts import atomic_write_text, warn
+from .experiments.config import PROFILES, current_profile
 from .experiments.provenance import changed_modules, current_tree, fingerprint_of, loaded_project_modules
 from .experiments.recorded import git_commit
 from .paths import artifact_root, package_data, results_root
@@ -122,17 +123,33 @@ def record(
     return atomic_write_text(folder / f"{claim_id}.json", json.dumps(rec, indent=1, default=float))
 
 
+def _read_record(f: Path) -> dict | None:
+    """A claim record as plain data (never imported or evaluated), or None with a one-line warning if unreadable."""
+    try:
+        rec = json.loads(f.read_text())
+        if not (isinstance(rec, dict) and isinstance(rec.get("id"), str) and isinstance(rec.get("experiment", ""), str)
+                and isinstance(rec.get("fingerprint") or {}, dict)):
+            raise ValueError("not a claim record")
+        return rec
+    except (OSError, ValueError) as e:
+        warn(f"claim record {f} is unreadable ({str(e)[:80]}); skipped")
+        return None
+
+
 def _records(profile: str) -> dict[str, dict]:
     """Per id, the recorded record (results/) and the live one of `profile` (_artifacts/), where they exist."""
     out: dict[str, dict] = {}
     for f in sorted(results_root().glob("*/claims/*.json")):
-        rec = json.loads(f.read_text())
+        rec = _read_record(f)
+        if rec is None:
+            continue
         rec["_recorded"] = True
         out.setdefault(rec["id"], {})["recorded"] = rec
     live = artifact_root() / "claims" / profile
     for f in sorted(live.glob("*.json")):
-        rec = json.loads(f.read_text())
-        out.setdefault(rec["id"], {})["live"] = rec
+        rec = _read_record(f)
+        if rec is not None:
+            out.setdefault(rec["id"], {})["live"] = rec
     return out
 
 
@@ -155,7 +172,7 @@ def staleness(rec: dict) -> str:
 
 def claims_table(profile: str | None = None) -> list[dict]:
     """One row per claim id: claim, paper value, measured value, profile and seeds, status, note, chapter."""
-    prof = current_profile() if profile is None else profile
+    prof = current_profile() if profile is None else check_choice("profile", profile, PROFILES)
     recs = _records(prof)
     rows = []
     for c in load_claims():

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from .diffusion import NoiseSchedule, ddpm_sample, train_denoiser
+from .errors import check_fields, check_int
 from .experiments import artifacts
 from .experiments.config import ExperimentConfig
 from .nets import ConditionalUnet1D, count_parameters
@@ -71,6 +72,10 @@ class ToyDiffusionConfig(ExperimentConfig):
         "paper": dict(n_train=20000, steps=100_000, batch_size=256, lr=1e-4, down_dims=(256, 512, 1024),
                       step_embed_dim=128, n_samples=1000),
     }
+
+    def __post_init__(self):  # NaN or inf in a field would train to NaN
+        check_fields(self, zero_ok=("seed", "clip_sample"))
+        check_int("t_p", self.t_p, 2)
 
 
 def make_noise(kind: str, cfg: ToyDiffusionConfig) -> GaussianNoise:

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
+from ..errors import check_fields
 from ..experiments.config import ExperimentConfig
 from .line import LineConfig
 
@@ -24,6 +25,9 @@ class LineStudyConfig(ExperimentConfig):
     seed: int = 0
     def line_config(self, **changes) -> LineConfig:
         return LineConfig(warmup_steps=self.warmup_steps, **changes)
+
+    def __post_init__(self):
+        check_fields(self, zero_ok=("warmup_steps", "seed"))
 
     SIZES: ClassVar[dict] = {
         "ci": dict(n_steps=2_000, mva_steps=1_000, mva_caps=(1, 4, 20), bench_steps=2_000),
@@ -65,6 +69,9 @@ class ForecastConfig(ExperimentConfig):
     train_seed: int = 0
     def line_config(self, **changes) -> LineConfig:
         return LineConfig(warmup_steps=self.warmup_steps, **changes)
+
+    def __post_init__(self):  # NaN or inf in a field would train to NaN or never end
+        check_fields(self, zero_ok=("warmup_steps", "seed", "train_seed"))
 
     SIZES: ClassVar[dict] = {
         "ci": dict(n_steps=4_000, train_steps=30, lstm_steps=30, val_every=15, n_samples=4, ddim_steps=4,

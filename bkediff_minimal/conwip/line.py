@@ -39,7 +39,11 @@ from typing import Callable, Optional
 import numpy as np
 import simpy
 
+from ..errors import check_number, check_numbers
+
 Dispatch = Callable[[float, np.ndarray], tuple]
+MAX_RATE = 1e3  # events per time step (the paper's line: ~1); an infinite rate would make a run never end
+MAX_EVENTS = 2e8  # expected events of one run (the paper's 500,000-step run: ~4e6), so that every run ends
 
 
 @dataclass(frozen=True)
@@ -67,19 +71,17 @@ class LineConfig:
             raise ValueError(f"n_stations={self.n_stations!r} must be an integer >= 1")
         if not (isinstance(self.wip_cap, (int, np.integer)) and self.wip_cap >= 1):
             raise ValueError(f"wip_cap={self.wip_cap!r} must be an integer >= 1")
-        if not self.saturated and not self.arrival_rate > 0:
-            raise ValueError(f"arrival_rate={self.arrival_rate!r} must be > 0 (or saturated=True)")
-        if not self.base_rate > 0:
-            raise ValueError(f"base_rate={self.base_rate!r} must be > 0")
+        if not self.saturated:  # finite: an infinite rate would make the simulation never advance
+            check_number("arrival_rate", self.arrival_rate, 0.0, MAX_RATE, lo_open=True)
+        check_number("base_rate", self.base_rate, 0.0, MAX_RATE, lo_open=True)
         if not 0 <= self.bottleneck_index < self.n_stations:
             raise ValueError(f"bottleneck_index={self.bottleneck_index!r} must be in [0, {self.n_stations - 1}]")
-        if not self.bottleneck_factor > 0:
-            raise ValueError(f"bottleneck_factor={self.bottleneck_factor!r} must be > 0")
-        if self.other_rates and (len(self.other_rates) != self.n_stations - 1 or min(self.other_rates) <= 0):
+        check_number("bottleneck_factor", self.bottleneck_factor, 0.0, MAX_RATE, lo_open=True)
+        if self.other_rates and len(self.other_rates) != self.n_stations - 1:
             raise ValueError(f"other_rates={self.other_rates!r} must hold n_stations - 1 = {self.n_stations - 1} "
                              "positive rates (or be empty)")
-        if not self.gamma_shape > 0:
-            raise ValueError(f"gamma_shape={self.gamma_shape!r} must be > 0")
+        check_numbers("other_rates", self.other_rates, 0.0, MAX_RATE, lo_open=True)
+        check_number("gamma_shape", self.gamma_shape, 0.0, 1e6, lo_open=True)
         if not (isinstance(self.warmup_steps, (int, np.integer)) and self.warmup_steps >= 0):
             raise ValueError(f"warmup_steps={self.warmup_steps!r} must be an integer >= 0")
 
@@ -144,6 +146,9 @@ def simulate_line(config: LineConfig, n_steps: int, seed: int, dispatch: Optiona
     """Run the CONWIP line for ``warmup_steps + n_steps`` time steps from an empty line (saturated: full at S1)."""
     if not (isinstance(n_steps, (int, np.integer)) and n_steps >= 1):
         raise ValueError(f"n_steps={n_steps!r} must be an integer >= 1")
+    events = (0.0 if config.saturated else config.arrival_rate) + float(config.service_rates().sum())
+    check_number("n_steps", n_steps, 1, MAX_EVENTS / events - config.warmup_steps,
+                 what=f"run length ({events:.3g} events per step expected)")
     if dispatch is not None and config.bottleneck_index + 1 >= config.n_stations:
         raise ValueError(f"dispatch gates stations bottleneck_index and bottleneck_index + 1; with "
                          f"bottleneck_index={config.bottleneck_index} there is no station after it")

@@ -31,10 +31,15 @@ from typing import ClassVar
 
 import numpy as np
 
+from ..errors import check_int, check_number, check_numbers
 from ..experiments.config import ExperimentConfig
 from .dynamics import FiniteControlDynamics
 from .grid import Grid, uniform_grid
 from .solver import Solution, solve
+
+
+MAX_HORIZON = 1000.0  # time steps; the public model's envelope is empty after ~90 (q_c grows at lambda - mu_c)
+MAX_NODES = 1001  # per axis (the paper: 101)
 
 
 @dataclass(frozen=True)
@@ -49,8 +54,9 @@ class DispatchModel:
 
     def __post_init__(self):
         for name in ("arrival_rate", "mu_c", "mu_d"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}={getattr(self, name)!r} must be > 0")
+            check_number(name, getattr(self, name), 0.0, lo_open=True)
+        check_number("qc_max", self.qc_max)
+        check_number("qd_min", self.qd_min)
 
 
 def dispatch_grid(n: int = 101, q_max: float = 25.0) -> Grid:
@@ -120,6 +126,9 @@ def envelope(horizons, *, model: DispatchModel = DispatchModel(), dynamics: str 
               "paper_uncontrolled": lambda: paper_text_dynamics(model, False)}
     if dynamics not in makers:
         raise ValueError(f"dynamics={dynamics!r}; expected one of {sorted(makers)}")
+    horizons = check_numbers("horizon", np.atleast_1d(np.asarray(horizons, float)).tolist(), 0.0, MAX_HORIZON)
+    n = check_int("n", n, 3, MAX_NODES)
+    q_max = check_number("q_max", q_max, 0.0, lo_open=True)
     grid = dispatch_grid(n, q_max)
     return solve(grid, makers[dynamics](), failure_margin(grid, model), horizons, tube=True, scheme=scheme,
                  order=order, rk=rk, cfl=cfl)
@@ -137,6 +146,15 @@ class EnvelopeConfig(ExperimentConfig):
     rk: int = 1
     timing_repeats: int = 3
     SIZES: ClassVar[dict] = {"ci": dict(n_horizons=13, timing_repeats=1), "book": {}, "paper": {}}
+
+    def __post_init__(self):
+        check_int("n", self.n, 3, MAX_NODES)
+        check_number("q_max", self.q_max, 0.0, lo_open=True)
+        check_number("horizon_max", self.horizon_max, 0.0, MAX_HORIZON)
+        check_int("n_horizons", self.n_horizons, 1, 100_000)
+        check_int("order", self.order, 1, 3)
+        check_int("rk", self.rk, 1, 3)
+        check_int("timing_repeats", self.timing_repeats, 1, 1000)
 
     def horizons(self) -> np.ndarray:
         return np.linspace(0.0, self.horizon_max, self.n_horizons)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import UserError, check_number
 from .dynamics import FiniteControlDynamics
 from .grid import Grid
 
@@ -37,8 +38,11 @@ class SafetyFilter:
         self.values = np.asarray(self.values, float)
         if self.values.shape != self.grid.shape:
             raise ValueError(f"values has shape {self.values.shape}; the grid has shape {self.grid.shape}")
-        if not self.margin >= 0:
-            raise ValueError(f"margin={self.margin!r} must be >= 0")
+        self.margin = check_number("margin", self.margin, 0.0)
+        self.tie_tol = check_number("tie_tol", self.tie_tol, 0.0)
+        if not np.all(np.isfinite(self.values)):
+            raise UserError("the value function is not finite", "values", self.values[~np.isfinite(self.values)][:3],
+                            "finite node values")
         self._grad = self.grid.gradient(self.values)
         self._stack = np.concatenate([self.values[None], self._grad])  # one interpolation for V and grad V
 

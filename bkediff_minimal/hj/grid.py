@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import check_int, check_numbers
+
 BOUNDARIES = ("extrapolate", "periodic")
 
 
@@ -28,7 +30,8 @@ class Grid:
     boundary: tuple = ()
 
     def __post_init__(self):
-        lo, hi, shape = tuple(map(float, self.lo)), tuple(map(float, self.hi)), tuple(map(int, self.shape))
+        lo, hi = check_numbers("lo", self.lo), check_numbers("hi", self.hi)  # finite: NaN or inf bounds refused
+        shape = tuple(check_int("shape", n, 3, what="shape (at least 3 nodes per axis)") for n in self.shape)
         if not (len(lo) == len(hi) == len(shape) >= 1):
             raise ValueError(f"lo={self.lo!r}, hi={self.hi!r}, shape={self.shape!r} must have the same length >= 1")
         if any(h <= l for l, h in zip(lo, hi)):
@@ -82,6 +85,7 @@ class Grid:
         point = np.asarray(point, float)
         if point.shape != (self.ndim,):
             raise ValueError(f"point has shape {point.shape}; expected ({self.ndim},)")
+        check_numbers("point", point.tolist())
         values = np.asarray(values)
         if values.shape[values.ndim - self.ndim:] != self.shape:
             raise ValueError(f"values has shape {values.shape}; its trailing axes must be the grid's {self.shape}")

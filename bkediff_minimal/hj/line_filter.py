@@ -27,7 +27,8 @@ import numpy as np
 from ..conwip.line import LineConfig, simulate_line
 from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
-from .dispatch import DispatchModel, envelope, public_dynamics
+from ..errors import check_int, check_number, check_numbers
+from .dispatch import MAX_HORIZON, DispatchModel, envelope, public_dynamics
 from .filter import SafetyFilter
 
 NOMINAL = (1, 1)  # the uncontrolled policy: both gates always open (the line's own default)
@@ -54,6 +55,16 @@ class FilterConfig(ExperimentConfig):
         "book": {},
         "paper": dict(n_steps=5000),
     }
+
+    def __post_init__(self):
+        for name in ("n_runs", "n_steps", "fp_samples_per_run", "fp_window", "sweep_runs"):
+            check_int(name, getattr(self, name), 1)
+        check_int("warmup_steps", self.warmup_steps, 0)
+        check_int("seed0", self.seed0, 0)
+        check_number("horizon", self.horizon, 0.0, MAX_HORIZON)
+        check_number("margin", self.margin, 0.0)
+        check_numbers("sweep_horizons", self.sweep_horizons, 0.0, MAX_HORIZON)
+        check_numbers("sweep_margins", self.sweep_margins, 0.0)
 
 
 def make_filter(horizon: float, margin: float, model: DispatchModel = DispatchModel()) -> SafetyFilter:

@@ -24,12 +24,14 @@ import dataclasses
 import json
 import multiprocessing as mp
 import time
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..experiments.artifacts import source_hash
+from ..errors import BudgetExhausted, InputFileError, check_int
+from ..experiments.artifacts import atomic_savez, source_hash
 from ..experiments.progress import progress
 
 GENERATOR_VERSION = "pusht-expert-1"
@@ -59,16 +61,20 @@ def _episode_job(args):
 
 
 def generate(n_episodes: int = 200, max_steps: int = 300, seed_start: int = DEMO_SEED_START, n_workers: int = 2,
-             path: str | Path | None = DEFAULT_PATH, desc: str = "pusht-dataset") -> dict:
+             path: str | Path | None = DEFAULT_PATH, desc: str = "pusht-dataset",
+             max_failures: int | None = None) -> dict:
     """Run the expert on seeds ``seed_start, seed_start + 1, ...`` until `n_episodes` succeeded; save to `path`.
 
     Returns the dataset dict (what `load` returns). Deterministic: the kept episodes are the first `n_episodes`
-    successes in seed order, whatever the number of workers.
+    successes in seed order, whatever the number of workers. The expert succeeds on every one of the first 202
+    seeds at the default 300 steps; after `max_failures` failed episodes (default ``max(20, n_episodes)``) it gives
+    up with `BudgetExhausted` (the step limit is too small for it), writing nothing.
     """
-    if not (1 <= n_episodes <= 100_000):
-        raise ValueError(f"n_episodes={n_episodes} must be in [1, 100000]")
-    if not (1 <= n_workers <= 64):
-        raise ValueError(f"n_workers={n_workers} must be in [1, 64]")
+    n_episodes = check_int("n_episodes", n_episodes, 1, 100_000)
+    n_workers = check_int("n_workers", n_workers, 1, 64)
+    max_steps = check_int("max_steps", max_steps, 1, 100_000)
+    seed_start = check_int("seed_start", seed_start, 0, 2**32 - 1)
+    max_failures = max(20, n_episodes) if max_failures is None else check_int("max_failures", max_failures, 0)
     from .expert import ExpertParams
 
     t0 = time.perf_counter()
@@ -85,9 +91,18 @@ def generate(n_episodes: int = 200, max_steps: int = 300, seed_start: int = DEMO
             it = pool.imap(_episode_job, batch) if pool else map(_episode_job, batch)
             for r in it:
                 results.append(r)
+                failed = sum(not q["success"] for q in results)
+                if failed > max_failures:
+                    raise BudgetExhausted(f"the expert failed {failed} of {len(results)} episodes (no success within "
+                                          f"max_steps); gave up after max_failures = {max_failures}", "max_steps",
+                                          max_steps, "a step limit the expert meets (300 by default)")
                 bar.set_postfix(tried=len(results), failed=sum(not q["success"] for q in results), refresh=False)
                 if r["success"] and bar.n < n_episodes:
                     bar.update(1)
+    except BaseException:
+        if pool:
+            pool.terminate()
+        raise
     finally:
         if pool:
             pool.close()
@@ -113,10 +128,7 @@ def generate(n_episodes: int = 200, max_steps: int = 300, seed_start: int = DEMO
     )
     if path is not None:
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **data)
-        tmp.replace(path)
+        atomic_savez(path, **data)  # a unique temporary name, renamed when complete
     out = {k: v for k, v in data.items() if k != "meta"}
     out["meta"] = meta
     return out
@@ -128,9 +140,18 @@ def load(path: str | Path | None = None) -> dict:
     if not path.exists():
         raise FileNotFoundError(f"path={str(path)!r} does not exist; generate it with "
                                 "`python -m bkediff_minimal pusht-dataset`")
-    with np.load(path, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
-    data["meta"] = json.loads(str(data["meta"]))
+    expected = "an .npz of states, actions and episode_ends written by pusht-dataset"
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        data["meta"] = json.loads(str(data["meta"])) if "meta" in data else {}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, AttributeError) as e:
+        raise InputFileError(f"not a readable demonstration file ({type(e).__name__})", "path", str(path),
+                             expected) from None
+    missing = [k for k in ("states", "actions", "episode_ends") if k not in data]
+    if missing or not isinstance(data["meta"], dict):
+        raise InputFileError(f"not a demonstration file (missing {', '.join(missing) or 'a meta dict'})", "path",
+                             str(path), expected)
     return data
 
 

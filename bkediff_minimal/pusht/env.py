@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import pymunk
 
+from ..errors import UserError
 from .geometry import AGENT_RADIUS, BAR, GOAL_POSE, STEM, SUCCESS_THRESHOLD, coverage as _coverage, reward_from_coverage
 
 K_P = 100.0
@@ -42,6 +43,9 @@ DT = 1.0 / SIM_HZ
 SUBSTEPS = SIM_HZ // CONTROL_HZ
 OBS_DIM = 5
 ACTION_DIM = 2
+# `PushTEnv.step` clips each action coordinate to [-ACTION_LIMIT, ACTION_LIMIT] (about 20 arena widths): an action
+# inside or near the 512 x 512 arena is used as given, a far-out one would overflow the PD law to a NaN state.
+ACTION_LIMIT = 1.0e4
 
 
 def sample_initial_state(seed: int) -> np.ndarray:
@@ -181,13 +185,19 @@ class PushTEnv:
     def step(self, action):
         """Hold `action` (target position of the agent, in [0, 512]^2) for 0.1 s.
 
+        A non-finite action is refused (`UserError`); a coordinate beyond +-`ACTION_LIMIT` (1e4, far outside the
+        arena) is clipped to it, so no finite action makes the state NaN.
+
         Returns (observation, reward, terminated, truncated, info); info holds coverage and is_success.
         """
         if self.sim is None:
             raise RuntimeError("call reset() before step()")
         action = np.asarray(action, dtype=float).reshape(-1)
         if action.shape != (2,) or not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be 2 finite numbers (target x, y), got {action!r}")
+            raise UserError("action must be 2 finite numbers (target x, y)", "action", action,
+                            f"2 finite numbers; beyond +-{ACTION_LIMIT:g} they are clipped")
+        if np.abs(action).max() > ACTION_LIMIT:  # far outside the arena: clipped (never a NaN state)
+            action = np.clip(action, -ACTION_LIMIT, ACTION_LIMIT)
         self.last_action = action
         self.sim.step(action)
         self.n_steps += 1

@@ -20,6 +20,7 @@ Evaluation seeds are Diffusion Policy's test seeds, ``100000 + i`` (``EVAL_SEED_
 """
 from __future__ import annotations
 
+import contextlib
 import inspect
 import multiprocessing as mp
 import os
@@ -30,6 +31,7 @@ from typing import Any, Callable, ClassVar, Sequence
 
 import numpy as np
 
+from ..errors import UserError, check_int
 from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
 from .env import PushTEnv
@@ -62,8 +64,7 @@ def _validate(cfg: PushTEvalConfig) -> None:
               ("obs_horizon", cfg.obs_horizon, 1, 1000), ("action_horizon", cfg.action_horizon, 1, 1000),
               ("n_workers", cfg.n_workers, 1, 64)]
     for name, v, lo, hi in checks:
-        if not (lo <= int(v) <= hi):
-            raise ValueError(f"{name}={v} must be in [{lo}, {hi}]")
+        check_int(name, v, lo, hi)
 
 
 def _reset_policy(policy, seed: int) -> None:
@@ -131,11 +132,17 @@ def run_episode(policy, seed: int | None = None, state=None, max_steps: int = 30
 _WORKER_POLICY = None
 
 
+_WORKER_ERROR: BaseException | None = None
+
+
 def _worker_init(factory) -> None:
-    global _WORKER_POLICY
+    global _WORKER_POLICY, _WORKER_ERROR
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     _one_torch_thread()
-    _WORKER_POLICY = factory()
+    try:
+        _WORKER_POLICY = factory()
+    except Exception as e:  # noqa: BLE001 - raised by the first job: a failing initializer restarts forever
+        _WORKER_ERROR = e
     _one_torch_thread()  # the factory may have imported torch itself
 
 
@@ -147,8 +154,44 @@ def _one_torch_thread() -> None:
 
 
 def _worker_episode(args):
+    if _WORKER_ERROR is not None:
+        raise _WORKER_ERROR
     seed, kwargs = args
     return run_episode(_WORKER_POLICY, seed=seed, **kwargs)
+
+
+def _check_seeds(seeds) -> None:
+    if len(seeds) == 0:
+        raise UserError("no seeds to evaluate", "seeds", list(seeds), "at least one seed")
+    for s in (min(seeds), max(seeds)):  # the start-state samplers take seeds in [0, 2^32 - 1]
+        check_int("seed", s, 0, 2**32 - 1)
+
+
+def _check_factory(policy_factory) -> None:
+    """Build the policy once in this process before a pool starts, so that a bad policy file fails here in one
+    line instead of in every worker; the global random states are left as they were."""
+    torch = sys.modules.get("torch")
+    np_state = np.random.get_state()
+    torch_state = torch.random.get_rng_state() if torch is not None else None
+    try:
+        policy_factory()
+    finally:
+        np.random.set_state(np_state)
+        if torch_state is not None:
+            torch.random.set_rng_state(torch_state)
+
+
+@contextlib.contextmanager
+def _one_thread_here():
+    """One torch thread in this process for the duration (restored after), as every pool worker has."""
+    torch = sys.modules.get("torch")
+    threads = torch.get_num_threads() if torch is not None else None
+    _one_torch_thread()
+    try:
+        yield
+    finally:
+        if threads is not None:
+            torch.set_num_threads(threads)
 
 
 def evaluate(policy_factory: Callable[[], Any], cfg: PushTEvalConfig | None = None, seeds: Sequence[int] | None = None,
@@ -166,6 +209,7 @@ def evaluate(policy_factory: Callable[[], Any], cfg: PushTEvalConfig | None = No
     if not callable(policy_factory):
         raise TypeError("policy_factory must be a zero-argument callable returning a policy")
     seeds = list(cfg.seeds() if seeds is None else seeds)
+    _check_seeds(seeds)
     kwargs = dict(max_steps=cfg.max_steps, obs_horizon=cfg.obs_horizon, action_horizon=cfg.action_horizon,
                   record_states=record_states)
     t0 = time.perf_counter()
@@ -173,8 +217,10 @@ def evaluate(policy_factory: Callable[[], Any], cfg: PushTEvalConfig | None = No
     n_workers = min(cfg.n_workers, len(seeds))
     if n_workers <= 1:
         policy = policy_factory()
-        results = [run_episode(policy, seed=s, **kwargs) for s in progress(seeds, desc=desc)]
+        with _one_thread_here():  # as in a worker: the score must not depend on the worker count
+            results = [run_episode(policy, seed=s, **kwargs) for s in progress(seeds, desc=desc)]
     else:
+        _check_factory(policy_factory)
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
         with ctx.Pool(n_workers, initializer=_worker_init, initargs=(policy_factory,)) as pool:
             results = list(progress(pool.imap(_worker_episode, jobs), total=len(jobs), desc=desc))

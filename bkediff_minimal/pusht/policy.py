@@ -37,13 +37,15 @@ import torch
 from torch import nn
 
 from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample
-from ..experiments.artifacts import load_state_dict, save_state_dict
+from ..errors import UserError, check_finite_array
+from ..experiments.artifacts import load_state_dict, read_state_file, save_state_dict
 from ..nets import ConditionalUnet1D
 from ..noise import ColoredNoise, GaussianNoise, WhiteNoise
 
 OBS_DIM = 5  # [agent_x, agent_y, block_x, block_y, block_angle]
 ACTION_DIM = 2  # commanded agent position
 ACTION_LOW, ACTION_HIGH = 0.0, 512.0  # the workspace (PushT's action space)
+OBS_LIMIT = 1.0e6  # |observation| beyond this (px; the arena is 512 wide) is refused: no PushT state is there
 
 NOISE_KINDS = ("white", "colored")
 SAMPLERS = ("ddpm", "ddim")
@@ -326,6 +328,8 @@ class DiffusionPolicy(nn.Module):
         if obs.ndim != 3 or obs.shape[1:] != (self.spec.obs_horizon, OBS_DIM):
             raise ValueError(f"obs_history must have shape ({self.spec.obs_horizon}, {OBS_DIM}) or "
                              f"(B, {self.spec.obs_horizon}, {OBS_DIM}), got {tuple(obs.shape)}")
+        if not (torch.isfinite(obs).all() and obs.abs().max() <= OBS_LIMIT):  # else the actions come out NaN
+            check_finite_array("obs_history", obs.numpy(), OBS_LIMIT, what="observation")
         return obs, single
 
     # ------------------------------------------------------------------ inference
@@ -365,6 +369,9 @@ class DiffusionPolicy(nn.Module):
         # the last step returns the clipped x0_hat for DDPM; clamp also covers DDIM's final combination
         x = x.clamp(-self.spec.clip_sample, self.spec.clip_sample) if self.spec.clip_sample else x
         chunk = self.action_normalizer.unnormalize(x)
+        if not torch.isfinite(chunk).all():
+            raise UserError("the sampled actions are not finite", "policy weights", expected="finite weights and "
+                            "normalizer ranges (a policy trained to a NaN loss?)")
         lo = self.spec.obs_horizon - 1
         res = {"chunk": chunk.numpy(), "action": chunk[:, lo: lo + self.spec.action_horizon].numpy(),
                "chunk_normalized": x.numpy()}
@@ -416,7 +423,7 @@ class DiffusionPolicy(nn.Module):
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"policy path={str(path)!r} does not exist")
-        sd = torch.load(path, map_location="cpu", weights_only=True)
+        sd = read_state_file(path)  # a truncated file or random bytes: one-line CorruptFileError
         if not isinstance(sd, dict) or "spec_json" not in sd:
             raise ValueError(f"{path} is not a DiffusionPolicy file (no 'spec_json' entry)")
         return PolicySpec.from_dict(_decode_json(sd["spec_json"]))

@@ -38,6 +38,7 @@ import numpy as np
 import torch
 
 from ..diffusion import q_sample
+from ..errors import DivergedError, check_int, check_number
 from ..experiments import distributed
 from ..experiments.artifacts import Checkpointer, cached
 from ..experiments.config import ExperimentConfig
@@ -128,12 +129,11 @@ class PolicyTrainConfig(ExperimentConfig):
                   ("checkpoint_every", self.checkpoint_every, 1), ("n_val_episodes", self.n_val_episodes, 1),
                   ("n_val_windows", self.n_val_windows, 1), ("n_demos", self.n_demos, 0)]
         for name, v, lo in checks:
-            if int(v) != v or v < lo:
-                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-        if not self.lr > 0:
-            raise ValueError(f"lr must be > 0, got {self.lr!r}")
-        if not (self.ema_power > 0 and 0 <= self.ema_max < 1):
-            raise ValueError(f"need ema_power > 0 and ema_max in [0, 1), got {self.ema_power}, {self.ema_max}")
+            check_int(name, v, lo)
+        check_number("lr", self.lr, 0.0, lo_open=True)
+        check_number("weight_decay", self.weight_decay, 0.0)
+        check_number("ema_power", self.ema_power, 0.0, lo_open=True)
+        check_number("ema_max", self.ema_max, 0.0, 1.0, hi_open=True)
 
     @property
     def arm_spec(self) -> dict:
@@ -311,6 +311,10 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     """
     ctx = distributed.setup(device)
     dev = ctx.device
+    if max_steps_this_call is not None:
+        check_int("max_steps_this_call", max_steps_this_call, 1)
+    if max_wall_s is not None:
+        check_number("max_wall_s", max_wall_s, 0.0)
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     data = load_demonstrations(cfg.dataset) if data is None else data
@@ -410,6 +414,8 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
         loss_v = float(loss.detach())
         if ctx.distributed:
             loss_v = distributed.all_reduce_mean([loss_v], ctx)[0]  # the global batch's loss
+        if not math.isfinite(loss_v):  # diverged: stop with the step, before a NaN checkpoint or policy exists
+            raise DivergedError(f"training loss is {loss_v} at step {k + 1}", "lr", cfg.lr, "an lr that trains")
         acc[0] += loss_v
         acc[1] += 1
         if show_progress and hasattr(bar, "set_postfix"):
