@@ -7,22 +7,26 @@ import time
 
 
 def _bench_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--steps", type=int, default=500_000, help="simulated time steps (paper: 500,000)")
+    p.add_argument("--steps", type=int, default=500_000, help="simulated time steps (paper: 500,000; at most 1e7)")
     p.add_argument("--seed", type=int, default=0)
 
 
 def _bench_run(args) -> int:
+    from ..errors import check_int
     from .line import LineConfig, simulate_line
 
+    steps = check_int("--steps", args.steps, 1, 10_000_000)
+    seed = check_int("--seed", args.seed, 0, 2**63 - 1)
     t0 = time.perf_counter()
-    tr = simulate_line(LineConfig(), args.steps, args.seed)
+    tr = simulate_line(LineConfig(), steps, seed)
     dt = time.perf_counter() - t0
     print(f"{args.steps} steps in {dt:.2f} s: {args.steps / dt:,.0f} steps/s; throughput {tr.throughput:.4f}")
     return 0
 
 
 def _profile_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--profile", default=None, help="ci | book | paper (default: BKEDIFF_PROFILE)")
+    p.add_argument("--profile", default=None, choices=("ci", "book", "full", "paper"),
+                   help="ci | book | paper (default: BKEDIFF_PROFILE)")
 
 
 def _forecast_run(args) -> int:

@@ -1,22 +1,35 @@
-"""PushT commands: ``python -m bkediff_minimal pusht-dataset`` and ``python -m bkediff_minimal pusht-evaluate``."""
+"""PushT commands: ``python -m bkediff_minimal pusht-dataset`` and ``python -m bkediff_minimal pusht-evaluate``.
+
+Every argument is checked before any work (`bkediff_minimal.errors`): a bad one ends the command with one line
+naming it, and an output path that cannot be written is found before the first episode, not after the last.
+"""
 from __future__ import annotations
 
 import argparse
 import json
+
+from ..errors import check_int, check_output_path
+from .cli_checks import MAX_EPISODES, MAX_STEPS, MAX_WORKERS, PROFILES, check_eval_args
 
 
 def _dataset_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=200, help="successful expert episodes to keep (default 200)")
     p.add_argument("--max-steps", type=int, default=300, help="step limit of an episode (default 300)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--max-failures", type=int, default=None,
+                   help="give up after this many failed expert episodes (default: max(20, episodes))")
     p.add_argument("--out", default=None, help="output .npz (default: the shipped bkediff_minimal/pusht/data file)")
 
 
 def _dataset_run(args: argparse.Namespace) -> int:
     from . import dataset
 
-    path = args.out or dataset.DEFAULT_PATH
-    data = dataset.generate(n_episodes=args.episodes, max_steps=args.max_steps, n_workers=args.workers, path=path)
+    n = check_int("--episodes", args.episodes, 1, MAX_EPISODES)
+    steps = check_int("--max-steps", args.max_steps, 1, MAX_STEPS)
+    workers = check_int("--workers", args.workers, 1, MAX_WORKERS)
+    fails = None if args.max_failures is None else check_int("--max-failures", args.max_failures, 0, 10 * MAX_EPISODES)
+    path = check_output_path("--out", args.out or dataset.DEFAULT_PATH)
+    data = dataset.generate(n_episodes=n, max_steps=steps, n_workers=workers, path=path, max_failures=fails)
     s = dataset.summary(data)
     print(f"wrote {path}: {s.n_episodes} episodes, {s.n_steps} steps, mean length {s.mean_length:.1f}; "
           f"expert success on tried seeds {s.attempt_success_rate:.3f}; wall {data['meta']['wall_s']:.0f} s")
@@ -32,10 +45,11 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
 
 
 def _eval_run(args: argparse.Namespace) -> int:
+    n, steps, workers, seed = check_eval_args(args)
     from .evaluate import EVAL_SEED_START, PushTEvalConfig, RandomPolicy, evaluate, expert_factory
 
-    cfg = PushTEvalConfig(n_episodes=args.episodes, max_steps=args.max_steps, n_workers=args.workers,
-                          seed_start=EVAL_SEED_START if args.seed_start is None else args.seed_start)
+    cfg = PushTEvalConfig(n_episodes=n, max_steps=steps, n_workers=workers,
+                          seed_start=EVAL_SEED_START if seed is None else seed)
     factory = expert_factory if args.policy == "expert" else RandomPolicy
     res = evaluate(factory, cfg)
     print(json.dumps({k: res[k] for k in ("mean_score", "success_rate", "n_episodes", "wall_s",
@@ -58,14 +72,22 @@ COMMANDS.update(_POLICY_COMMANDS)
 
 
 def _switch_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--profile", default=None, help="profile of the SwitchStudyConfig (default: BKEDIFF_PROFILE)")
+    p.add_argument("--profile", default=None, choices=PROFILES,
+                   help="profile of the SwitchStudyConfig (default: BKEDIFF_PROFILE)")
     p.add_argument("--record", action="store_true", help="write results/pusht_switch/ (the recorded run)")
 
 
 def _switch_run(args: argparse.Namespace) -> int:
+    from ..paths import results_root
     from .error_analysis import SwitchStudyConfig, record_switch_study, switch_study, switch_table
+    from .cli_checks import check_policy_file
 
     cfg = SwitchStudyConfig.for_profile(args.profile)
+    wdir = results_root() / "pusht" / "weights"
+    for arm in (cfg.arm_a, cfg.arm_b):  # both shipped policies readable before the first episode
+        check_policy_file(f"weights of {arm}", wdir / f"{arm}.pt")
+    if args.record:
+        check_output_path("results folder", results_root(), directory=True)
     print(cfg.describe(args.profile))
     if args.record:
         print(f"recorded in {record_switch_study(cfg, profile=SwitchStudyConfig.resolve_profile(args.profile))}")
@@ -78,3 +100,27 @@ def _switch_run(args: argparse.Namespace) -> int:
 
 COMMANDS["pusht-switch"] = ("closed-loop scores of samplers that switch denoisers between diffusion steps",
                             _switch_args, _switch_run)
+
+
+def _protocol_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", default=None, choices=PROFILES,
+                   help="profile of the ProtocolConfig (default: BKEDIFF_PROFILE)")
+    p.add_argument("--record", action="store_true", help="write results/pusht_protocol/ (the recorded run)")
+
+
+def _protocol_run(args: argparse.Namespace) -> int:
+    from ..experiments.config import current_profile
+    from . import protocol
+
+    profile = args.profile or current_profile()
+    cfg = protocol.ProtocolConfig.for_profile(profile)
+    print(cfg.describe(profile))
+    if args.record:
+        print("wrote", protocol.record(cfg, profile))
+    res = protocol.evaluate_protocol(cfg)
+    print(protocol.format_table(protocol.protocol_table(res, cfg), cfg.conventions))
+    return 0
+
+
+COMMANDS["pusht-protocol"] = ("score the shipped PushT policies on many episodes under both seed conventions, "
+                              "with bootstrap intervals", _protocol_args, _protocol_run)

@@ -7,13 +7,24 @@
 arguments after an interruption, resumes from the checkpoint; at the end it writes the EMA policy to `--out` and
 the per-epoch history to ``<out>.history.json``. Load the policy with
 ``bkediff_minimal.pusht.policy.DiffusionPolicy.load(path)``. (`COMMANDS` is merged into ``pusht/cli.py``.)
+
+Every argument, the dataset and the output paths are checked before training starts. A run stopped early
+(``--stop-after``, ``--max-minutes``) keeps its checkpoint, writes nothing to `--out` and exits 3, unless
+``--save-partial`` asks for the partly trained policy, whose spec then says so (``meta["partial"]``).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 from pathlib import Path
+
+from ..errors import IncompleteRun, InputFileError, UserError, check_int, check_number, check_output_path
+from .cli_checks import PROFILES, check_eval_args, check_policy_file
+
+MAX_TRAIN_STEPS = 10_000_000
+SEED_MAX = 2**31 - 1
 
 
 def _train_args(p: argparse.ArgumentParser) -> None:
@@ -21,7 +32,7 @@ def _train_args(p: argparse.ArgumentParser) -> None:
                    help="<noise>-<loss>[-xi]: white-mse, colored-mse, colored-cm, colored-mixed0.25, ...; "
                         "'-xi' (e.g. colored-cm-xi): the network predicts white xi, eta_hat = L xi_hat "
                         "(default white-mse)")
-    p.add_argument("--profile", default=None, choices=("ci", "book", "full", "paper"),
+    p.add_argument("--profile", default=None, choices=PROFILES,
                    help="size of the run (default: BKEDIFF_PROFILE, else book)")
     p.add_argument("--out", default="policy.pt", help="where to write the trained policy (default policy.pt)")
     p.add_argument("--workdir", default=None, help="checkpoint folder (default <out>.work)")
@@ -32,9 +43,12 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-demos", type=int, default=None, help="training episodes (0 = all not held out)")
     p.add_argument("--dataset", default=None, help="demonstration .npz (default: the shipped one)")
     p.add_argument("--stop-after", type=int, default=None,
-                   help="stop after this many steps in this sitting (checkpointed; rerun to continue)")
+                   help="stop after this many steps in this sitting (checkpointed; rerun to continue; exit 3)")
     p.add_argument("--max-minutes", type=float, default=None,
-                   help="stop after this many minutes in this sitting (checkpointed; rerun to continue)")
+                   help="stop after this many minutes in this sitting (checkpointed; rerun to continue; exit 3)")
+    p.add_argument("--save-partial", action="store_true",
+                   help="when stopped early, write the partly trained policy to --out (marked partial in its spec) "
+                        "and exit 0")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads (default: torch's; use 1 when other work shares the cores)")
     p.add_argument("--device", default="auto",
@@ -43,46 +57,138 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def _check_arm(arm: str, alpha: float) -> None:
+    from .train import parse_arm
+
+    try:
+        parse_arm(arm, alpha)
+    except ValueError:
+        raise UserError("unknown arm", "--arm", arm,
+                        "<noise>-<loss>[-xi] with noise white|colored and loss mse|cm|mixed|mixed<alpha in [0, 1]>, "
+                        "e.g. colored-cm") from None
+
+
+def _check_train_args(args: argparse.Namespace) -> dict:
+    """Overrides of the config from the arguments, each checked (the numbers before torch is imported)."""
+    ov = dict(arm=args.arm)
+    if args.alpha is not None:
+        ov["alpha"] = check_number("--alpha", args.alpha, 0.0, 1.0)
+    if args.seed is not None:
+        ov["seed"] = check_int("--seed", args.seed, 0, SEED_MAX)
+    if args.steps is not None:
+        ov["steps"] = check_int("--steps", args.steps, 1, MAX_TRAIN_STEPS)
+    if args.batch_size is not None:
+        ov["batch_size"] = check_int("--batch-size", args.batch_size, 1, 1_000_000)
+    if args.n_demos is not None:
+        ov["n_demos"] = check_int("--n-demos", args.n_demos, 0, 10_000_000)
+    if args.dataset is not None:
+        ov["dataset"] = str(args.dataset)
+    if args.stop_after is not None:
+        check_int("--stop-after", args.stop_after, 1, MAX_TRAIN_STEPS)
+    if args.max_minutes is not None:
+        check_number("--max-minutes", args.max_minutes, 0.0, 1e7, lo_open=True)
+    if args.threads is not None:
+        check_int("--threads", args.threads, 1, 1024)
+    return ov
+
+
+def _load_dataset(path: str | None) -> dict:
+    from .train import load_demonstrations
+
+    try:
+        return load_demonstrations(path)
+    except InputFileError as e:
+        e.argument = "--dataset"
+        raise
+    except FileNotFoundError:
+        raise InputFileError("file not found", "--dataset", path, "a demonstration .npz written by pusht-dataset") \
+            from None
+
+
+def _copy_atomic(src: Path, dst: Path) -> None:
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    try:
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def _train_run(args: argparse.Namespace) -> int:
+    overrides = _check_train_args(args)
+    out = check_output_path("--out", args.out)
+    hist = out.with_name(out.name + ".history.json")
+    check_output_path("--out", hist)
+    work = Path(args.workdir) if args.workdir else out.with_name(out.name + ".work")
+    check_output_path("--workdir", work, directory=True)
+    _check_arm(args.arm, overrides.get("alpha", 0.5))
+
+    from .train import PolicyTrainConfig, split_episodes
+
+    cfg = PolicyTrainConfig.for_profile(args.profile, **overrides)
+    data = _load_dataset(cfg.dataset)
+    n_eps = len(data["episode_ends"])
+    if cfg.n_val_episodes >= n_eps:
+        raise UserError("too few episodes in the dataset", "--dataset", cfg.dataset or "(shipped)",
+                        f"more than the {cfg.n_val_episodes} held out for validation")
+    check_int("--n-demos", cfg.n_demos, 0, n_eps - cfg.n_val_episodes,
+              what=f"n demos ({n_eps} episodes, {cfg.n_val_episodes} held out)")
+    split_episodes(n_eps, cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
+
     import torch
 
-    from .train import PolicyTrainConfig, train_policy
+    from ..experiments.artifacts import atomic_write_text
+    from .train import train_policy
 
     if args.threads is not None:
-        if args.threads < 1:
-            raise SystemExit(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
-    overrides = {k: v for k, v in dict(arm=args.arm, seed=args.seed, steps=args.steps, batch_size=args.batch_size,
-                                       alpha=args.alpha, n_demos=args.n_demos, dataset=args.dataset).items()
-                 if v is not None}
-    cfg = PolicyTrainConfig.for_profile(args.profile, **overrides)
-    out = Path(args.out)
-    work = Path(args.workdir) if args.workdir else out.with_name(out.name + ".work")
     from ..experiments import distributed
 
     try:  # one process, or one rank of a torchrun job (data parallel; experiments.distributed)
         ctx = distributed.init(args.device)
     except ValueError as e:
-        raise SystemExit(f"--device {args.device}: {e}") from None
+        raise UserError(str(e), "--device", args.device, "auto, cpu, cuda or cuda:<i>") from None
     distributed.print_once(cfg.describe(args.profile), ctx=ctx)  # the config once, from rank 0
     distributed.print_once(f"workdir: {work} (rerun the same command to resume"
                            + (f", on any number of ranks dividing the batch {cfg.batch_size}" if ctx.distributed
                               else "") + ")", ctx=ctx, flush=True)
-    r = train_policy(cfg, work, show_progress=not args.no_progress, log=lambda s: print(s, flush=True),
-                     max_steps_this_call=args.stop_after,
-                     max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes, device=ctx.device)
+    fresh = not work.exists()
+    try:
+        r = train_policy(cfg, work, data=data, show_progress=not args.no_progress, log=lambda s: print(s, flush=True),
+                         max_steps_this_call=args.stop_after,
+                         max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes, device=ctx.device)
+    except BaseException:
+        if fresh and ctx.is_main and work.is_dir() and not any(work.iterdir()):  # no empty workdir left
+            work.rmdir()
+        raise
     if not ctx.is_main:  # rank 0 writes the outputs and reports
         return 0
     h = r.history
-    if r.step < cfg.steps:
-        print(f"stopped at step {r.step} of {cfg.steps}; rerun the same command to continue")
+    partial = r.step < cfg.steps
+    if partial and not args.save_partial:
+        raise IncompleteRun(f"training stopped at step {r.step} of {cfg.steps}, nothing written to --out",
+                            "--stop-after" if args.stop_after is not None else "--max-minutes",
+                            args.stop_after if args.stop_after is not None else args.max_minutes,
+                            f"all {cfg.steps} steps: rerun the same command to continue from {work}, or add "
+                            "--save-partial")
     out.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(r.policy_path, out)
-    hist = out.with_name(out.name + ".history.json")
-    hist.write_text(json.dumps(dict(config=json.loads(cfg.to_json()), history=h, wall_s=r.wall_s,
-                                    samples_per_s=r.samples_per_s, step=r.step), indent=1))
+    if partial:
+        import dataclasses
+
+        pol = r.policy
+        pol.spec = dataclasses.replace(pol.spec, meta={**pol.spec.meta,
+                                                        "partial": {"step": r.step, "steps": cfg.steps}})
+        pol.save(out)
+    else:
+        _copy_atomic(Path(r.policy_path), out)
+    atomic_write_text(hist, json.dumps(dict(config=json.loads(cfg.to_json()), history=h, wall_s=r.wall_s,
+                                            samples_per_s=r.samples_per_s, step=r.step, partial=partial), indent=1))
     last = {k: (round(v[-1], 5) if v else None) for k, v in h.items()}
-    print(f"wrote {out} and {hist}; last epoch: {last}")
+    if partial:
+        print(f"stopped at step {r.step} of {cfg.steps}: wrote the PARTIAL policy {out} (its spec says so) and {hist}; "
+              f"rerun without --save-partial to continue")
+    else:
+        print(f"wrote {out} and {hist}; last epoch: {last}")
     return 0
 
 
@@ -98,19 +204,33 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
 
 
 def _eval_run(args: argparse.Namespace) -> int:
+    import sys
+
+    n, steps, workers, seed = check_eval_args(args)
+    out = None if args.out is None else check_output_path("--out", args.out)
+    spec = check_policy_file("--policy", args.policy)
+    if args.inference_steps is not None:
+        check_int("--inference-steps", args.inference_steps, 1, spec.num_train_timesteps)
+    if spec.meta.get("partial"):
+        p = spec.meta["partial"]
+        print(f"warning: {args.policy} is a partly trained policy (step {p.get('step')} of {p.get('steps')})",
+              file=sys.stderr, flush=True)
+
     from .evaluate import EVAL_SEED_START, PushTEvalConfig, evaluate
     from .policy import policy_factory
 
     factory = policy_factory(args.policy, sampler=args.sampler, num_inference_steps=args.inference_steps)
-    cfg = PushTEvalConfig(n_episodes=args.episodes, max_steps=args.max_steps, n_workers=args.workers,
-                          seed_start=EVAL_SEED_START if args.seed_start is None else args.seed_start)
+    cfg = PushTEvalConfig(n_episodes=n, max_steps=steps, n_workers=workers,
+                          seed_start=EVAL_SEED_START if seed is None else seed)
     res = evaluate(factory, cfg, desc="pusht-policy-eval")
     keys = ("mean_score", "success_rate", "n_episodes", "wall_s", "episodes_per_minute")
     summary = {k: res[k] for k in keys}
     summary["max_reward"] = [round(float(x), 4) for x in res["max_reward"]]
     print(json.dumps(summary, indent=1))
-    if args.out:
-        Path(args.out).write_text(json.dumps(summary, indent=1))
+    if out is not None:
+        from ..experiments.artifacts import atomic_write_text
+
+        atomic_write_text(out, json.dumps(summary, indent=1))
     return 0
 
 
@@ -121,7 +241,7 @@ COMMANDS = {
 
 
 def _study_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--profile", default=None, choices=("ci", "book", "full", "paper"),
+    p.add_argument("--profile", default=None, choices=PROFILES,
                    help="study size (default: BKEDIFF_PROFILE, else book); 'full' is the recorded study")
     p.add_argument("--jobs", type=int, default=1, help="processes working through the plan side by side (1 thread "
                                                        "each; default 1)")
@@ -150,7 +270,7 @@ def _study_unit(cfg, root: Path, args: argparse.Namespace) -> int:
     try:
         arm, seed = parse_unit(args.unit)
     except ValueError as e:
-        raise SystemExit(f"--unit {args.unit}: {e}") from None
+        raise UserError(str(e), "--unit", args.unit, "<arm>:<seed>, e.g. colored-cm:0") from None
     ctx = distributed.init(args.device or "auto")
     if ctx.device.type == "cpu":
         torch.set_num_threads(1)
@@ -162,6 +282,10 @@ def _study_unit(cfg, root: Path, args: argparse.Namespace) -> int:
 def _study_run(args: argparse.Namespace) -> int:
     import subprocess
     import sys
+
+    check_int("--jobs", args.jobs, 1, 64)
+    if args.max_minutes is not None:
+        check_number("--max-minutes", args.max_minutes, 0.0, 1e7, lo_open=True)
 
     from ..experiments.config import current_profile
     from .study import PushTStudyConfig, plan_status, run_plan, study_root
@@ -178,8 +302,7 @@ def _study_run(args: argparse.Namespace) -> int:
 
         print(record(cfg, root, profile))
         return 0
-    if args.jobs < 1:
-        raise SystemExit(f"--jobs must be >= 1, got {args.jobs}")
+    check_output_path("--root", root, directory=True)
     if args.unit is not None:
         return _study_unit(cfg, root, args)
     print(cfg.describe(profile))
@@ -192,10 +315,7 @@ def _study_run(args: argparse.Namespace) -> int:
 
     max_wall_s = None if args.max_minutes is None else 60 * args.max_minutes
     gpus = torch.cuda.device_count()
-    if args.gpus is not None:
-        if not 0 <= args.gpus <= gpus:
-            raise SystemExit(f"--gpus must lie in [0, {gpus}] (the visible GPUs), got {args.gpus}")
-        gpus = args.gpus
+    gpus = gpus if args.gpus is None else check_int("--gpus", args.gpus, 0, gpus)
     workers = [None] if args.device is not None else placement(args.placement, gpus, args.jobs)
     if args.device is not None or (len(workers) == 1 and workers[0].nproc == 1):  # this process works the plan
         device = args.device or workers[0].device
