@@ -67,7 +67,12 @@ def test_built_site():
 _MATHJAX = """<script>window.MathJax = {tex: {macros: {R: "\\\\mathbb{R}"}}};</script>
 <script defer src="mathjax/tex-chtml.js"></script>"""
 
-GOOD = f"""<!doctype html><html><head><title>good</title>{_MATHJAX}</head><body><main>
+# sphinx-togglebutton's script, as a built page loads it (the chapters' solutions are toggle admonitions)
+_TOGGLE = """<script>let toggleHintShow = 'Click to show'; let toggleHintHide = 'Click to hide';
+let toggleOpenOnPrint = 'true'; var togglebuttonSelector = '.toggle, .admonition.dropdown';</script>
+<script src="togglebutton.js"></script>"""
+
+GOOD = f"""<!doctype html><html><head><title>good</title>{_MATHJAX}{_TOGGLE}</head><body><main>
 <h1 id="top">A clean page</h1>
 <div class="admonition"><p class="admonition-title">Learning goals</p><p>Read it.</p></div>
 <p>Inline <span class="math notranslate nohighlight">\\(x \\in \\R^d\\)</span> and display</p>
@@ -77,6 +82,7 @@ x = np.ones(3)</pre></div></div>
 <img src="dot.png" alt="a black dot">
 <figure><img src="dot.png" alt=""><figcaption>A dot with a caption.</figcaption></figure>
 <details><summary>Solution</summary><p>The answer.</p></details>
+<div class="admonition dropdown"><p class="admonition-title">Solution (a toggle)</p><p>Also the answer.</p></div>
 <p><a href="#top">up</a> <a href="other.html#there">the other page</a></p>
 </main></body></html>"""
 
@@ -101,6 +107,8 @@ BROKEN = {
     "broken_anchor": ('<a href="other.html#nowhere">gone</a>', "", "broken anchor: other.html#nowhere"),
     "stuck_dropdown": ('<details ontoggle="this.open = false"><summary>Solution</summary><p>x</p></details>', "",
                        "dropdown does not open"),
+    "dead_toggle": ('<div class="admonition dropdown"><p class="admonition-title">Solution</p><p>x</p></div>', "",
+                    "no toggle button"),
     "wide_table": ('<div style="overflow-x:auto"><table style="width:2400px"><tr><td>id</td><td>status</td></tr>'
                    "</table></div>", "", "past the main column"),
     "long_first_cell": ('<div class="admonition"><p class="admonition-title">Learning goals</p></div>'
@@ -121,6 +129,9 @@ def broken_site(tmp_path_factory):
     site = tmp_path_factory.mktemp("site")
     (site / "mathjax").symlink_to(browser_check_mathjax(), target_is_directory=True)
     (site / "dot.png").write_bytes(_DOT)
+    import sphinx_togglebutton
+
+    (site / "togglebutton.js").symlink_to(Path(sphinx_togglebutton.__file__).parent / "_static" / "togglebutton.js")
     (site / "good.html").write_text(GOOD)
     (site / "other.html").write_text(OTHER)
     for name, (body, head, _) in BROKEN.items():
