@@ -1,36 +1,37 @@
-"""The reproduction report: every claim of the paper, what this project measured, and a status.
+"""The reproduction report: every claim of the paper, what this project measured, a status, and its standing.
 
-The claims are those of ``claims.md`` (shipped as ``bkediff_minimal/data/claims.md``). An experiment calls
-`record` with the value it measured; the record is a small JSON file:
+The claims are those of ``claims.md`` (shipped as ``bkediff_minimal/data/claims.md``). The status of each is
+decided by the claim's rule (`bkediff_minimal.claims`); `record` writes a record (`claims.records.write_record`).
+Three kinds of record can answer a claim:
 
-* live runs (any profile) go to ``_artifacts/claims/<profile>/<id>.json``;
-* recorded runs (``recorded=True``, the ``full`` runs of docs/DESIGN.md) go to
-  ``results/<experiment>/claims/<id>.json`` and are committed.
+* **recorded experiment** (``results/<experiment>/claims/<id>.json``): the ``full`` PushT study, written by its
+  command; it takes the standing of its experiment (`experiments.recorded.status`: current, verified by the
+  experiment's canary, or stale) and goes stale as well when the claim rule changed since (re-derive with
+  ``python -m bkediff_minimal claims --recorded pusht``);
+* **recorded book run** (``results/claims/book/<id>.json``): the chapters run in the ``book`` profile by
+  ``python -m bkediff_minimal claims --profile book --record`` (or ``make book``), committed, so that a clone
+  answers every claim before any build;
+* **live** (``_artifacts/claims/<profile>/<id>.json``): what this machine's own chapter runs wrote.
 
-Each live record carries the fingerprint of the code that produced it (`experiments.provenance`: by default every
-project module the process had imported when it recorded, hashed by meaning, and the data files they name);
-`claims_table` marks it *stale* when one of them has changed since. A recorded claim takes the standing of its
-experiment (`experiments.recorded.status`: current, verified by the experiment's canary, or stale). Where a claim
-has both, the recorded one is shown and the live value of the profile is added to its note. ``python -m bkediff_minimal report`` prints the table; the report chapter
-renders it.
+`claims_table` shows, per id, the recorded experiment where there is one, else the recorded book run, else the
+live record of the requested profile (a live ``book`` record also replaces a recorded one that has gone stale).
+A live value of the requested profile that differs from the one shown is added to the note. A chapter record is
+*stale* when a module of its fingerprint or the claim's rule changed since; the row names them.
+``python -m bkediff_minimal report`` prints the table; the report chapter renders it.
 """
 from __future__ import annotations
 
 import json
-import re
-import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
+from .claims.records import (RECORDED_PROFILE, STATUSES, Claim, claim, live_dir, load_claims,  # noqa: F401
+                             recorded_dir, write_record)
 from .errors import check_choice
-from .experiments.artifacts import atomic_write_text, warn
+from .experiments.artifacts import warn
 from .experiments.config import PROFILES, current_profile
-from .experiments.provenance import changed_modules, current_tree, fingerprint_of, loaded_project_modules
-from .experiments.recorded import git_commit
-from .paths import artifact_root, package_data, results_root
-
-STATUSES = ("reproduced", "partly", "not reproduced", "ill-defined in the paper")
+from .experiments.provenance import changed_modules, current_tree
+from .paths import results_root
 
 # Which chapter measures each claim (shown while a claim has no record yet).
 CHAPTER_OF = {
@@ -46,33 +47,6 @@ CHAPTER_OF = {
     "M16": "20_conwip_line",
     **{c: "23_hj_dispatch" for c in ("M11", "M12", "M13", "M14", "M15")},
 }
-
-
-@dataclass(frozen=True)
-class Claim:
-    id: str
-    section: str
-    claim: str
-    paper_value: str
-
-
-def load_claims() -> list[Claim]:
-    """Parse the claim tables of ``claims.md`` in document order."""
-    claims, section = [], ""
-    for line in package_data("claims.md").read_text().splitlines():
-        if line.startswith("## "):
-            section = line[3:].strip()
-        m = re.match(r"^\|\s*([TPM]\d+)\s*\|(.*)\|(.*)\|\s*$", line)
-        if m:
-            claims.append(Claim(m.group(1), section, m.group(2).strip(), m.group(3).strip()))
-    return claims
-
-
-def claim(claim_id: str) -> Claim:
-    for c in load_claims():
-        if c.id == claim_id:
-            return c
-    raise KeyError(f"claim_id={claim_id!r} is not in claims.md")
 
 
 def record(
@@ -93,34 +67,11 @@ def record(
     `measured` is the human-readable measured value (same metric as the paper's); `value` the raw number(s);
     `status` one of `STATUSES`; `note` one or two sentences on why it differs where it does. The record's
     fingerprint covers `produced_by` (functions, modules) or, by default, every project module imported so far
-    (what a chapter has run). ``recorded=True`` writes under ``results/<experiment>/``.
+    that measures (what a chapter has run). ``recorded=True`` writes under ``results/<experiment>/``. Chapters
+    record through their claim's rule instead (`bkediff_minimal.claims.record`), which also fingerprints the rule.
     """
-    claim(claim_id)  # validates the id
-    if status not in STATUSES:
-        raise ValueError(f"status={status!r}; expected one of {STATUSES}")
-    prof = current_profile() if profile is None else profile
-    produced_by = list(produced_by) or loaded_project_modules()
-    fp = fingerprint_of(*produced_by)
-    rec = {
-        "id": claim_id,
-        "measured": str(measured),
-        "value": value,
-        "status": status,
-        "note": note,
-        "profile": prof,
-        "seeds": seeds if isinstance(seeds, str) else list(seeds),
-        "experiment": experiment,
-        "fingerprint": fp,
-        "commit": git_commit() or "unknown",
-        "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
-    }
-    if recorded:
-        if not experiment:
-            raise ValueError("a recorded claim needs experiment= (it is written under results/<experiment>/)")
-        folder = results_root() / experiment / "claims"
-    else:
-        folder = artifact_root() / "claims" / prof
-    return atomic_write_text(folder / f"{claim_id}.json", json.dumps(rec, indent=1, default=float))
+    return write_record(claim_id, measured, status=status, note=note, value=value, seeds=seeds,
+                        produced_by=produced_by, experiment=experiment, profile=profile, recorded=recorded)
 
 
 def _read_record(f: Path) -> dict | None:
@@ -137,62 +88,115 @@ def _read_record(f: Path) -> dict | None:
 
 
 def _records(profile: str) -> dict[str, dict]:
-    """Per id, the recorded record (results/) and the live one of `profile` (_artifacts/), where they exist."""
+    """Per id, the records that can answer it: 'experiment' (``results/<experiment>/claims/``), 'book' (the
+    recorded book run, ``results/claims/book/``), 'recorded_profile' (``results/claims/<profile>/`` for another
+    requested profile) and 'live' (``_artifacts/claims/<profile>/``), where they exist."""
     out: dict[str, dict] = {}
-    for f in sorted(results_root().glob("*/claims/*.json")):
-        rec = _read_record(f)
-        if rec is None:
-            continue
-        rec["_recorded"] = True
-        out.setdefault(rec["id"], {})["recorded"] = rec
-    live = artifact_root() / "claims" / profile
-    for f in sorted(live.glob("*.json")):
-        rec = _read_record(f)
-        if rec is not None:
-            out.setdefault(rec["id"], {})["live"] = rec
+
+    def read(folder: Path, kind: str, **mark) -> None:
+        for f in sorted(folder.glob("*.json")):
+            rec = _read_record(f)
+            if rec is not None:
+                rec.update(mark, _path=str(f))
+                out.setdefault(rec["id"], {})[kind] = rec
+
+    root = results_root()
+    for exp in sorted(p for p in root.glob("*/claims") if p.is_dir() and p.parent.name != "claims"):
+        read(exp, "experiment", _recorded=True, _source=f"results/{exp.parent.name}")
+    read(recorded_dir(RECORDED_PROFILE), "book", _recorded_run=True, _source=f"results/claims/{RECORDED_PROFILE}")
+    if profile != RECORDED_PROFILE:
+        read(recorded_dir(profile), "recorded_profile", _recorded_run=True, _source=f"results/claims/{profile}")
+    read(live_dir(profile), "live", _source=f"_artifacts/claims/{profile}")
     return out
 
 
-def staleness(rec: dict) -> str:
-    """'' when `rec` still belongs to today's code; otherwise a short reason ('stale: ...')."""
+def _changed(fp: dict | None) -> list[str]:
+    return changed_modules(fp, current_tree().rehash(fp)) if fp else []
+
+
+def _names(changed: list[str]) -> str:
+    return ", ".join(changed[:3]) + (" ..." if len(changed) > 3 else "")
+
+
+def standing(rec: dict) -> str:
+    """The record's standing against today's code: 'current', 'verified (...)' (a recorded experiment whose
+    canary reproduces), or 'stale: ...' naming what changed (modules of its fingerprint, the claim's rule, or
+    the experiment's failing canary stage)."""
     if rec.get("_recorded") and rec.get("experiment"):
         from .experiments.canary import RECORDED
         from .experiments.recorded import status
 
         if rec["experiment"] in RECORDED:
             st = status(rec["experiment"])
-            return "" if st["status"] in ("current", "verified", "verified (within 1e-5)") else f"{st['status']}: " \
-                f"{st['detail']}"
+            if st["status"] not in ("current", "verified", "verified (within 1e-5)"):
+                return f"stale: {st['detail']}" if st["status"] == "stale" else f"stale: {st['status']}: {st['detail']}"
+            rule = _changed(rec.get("rule_fingerprint"))
+            if rule:
+                return (f"stale: the claim rule changed ({_names(rule)}); re-derive with python -m "
+                        f"bkediff_minimal claims --recorded {rec['experiment']}")
+            if rec.get("fingerprint") is None and rec.get("rule_fingerprint") is None:
+                return "stale: recorded without a rule fingerprint; re-derive with python -m bkediff_minimal " \
+                       f"claims --recorded {rec['experiment']}"
+            return "current" if st["status"] == "current" else f"{st['status']} (canary of {rec['experiment']})"
     fp = rec.get("fingerprint")
     if not fp:
         return "stale: recorded without a fingerprint"
-    changed = changed_modules(fp, current_tree().rehash(fp))
-    return f"stale: {', '.join(changed[:3])}{' ...' if len(changed) > 3 else ''} changed" if changed else ""
+    changed = sorted(set(_changed(fp)) | set(_changed(rec.get("rule_fingerprint"))))
+    return f"stale: {_names(changed)} changed" if changed else "current"
+
+
+def staleness(rec: dict) -> str:
+    """'' when `rec` still belongs to today's code; otherwise a short reason ('stale: ...'); see `standing`."""
+    s = standing(rec)
+    return s if s.startswith("stale") else ""
+
+
+def _seeds_text(seeds) -> str:
+    return seeds if isinstance(seeds, str) else ",".join(map(str, seeds)) or "—"
+
+
+def _choose(r: dict) -> dict | None:
+    """The record shown for one id (see the module docstring)."""
+    if "experiment" in r:
+        return r["experiment"]
+    recorded = r.get("book") or r.get("recorded_profile")
+    live = r.get("live")
+    if recorded is not None and live is not None and live.get("profile") == recorded.get("profile") \
+            and staleness(recorded) and not staleness(live):
+        return live
+    return recorded or live
 
 
 def claims_table(profile: str | None = None) -> list[dict]:
-    """One row per claim id: claim, paper value, measured value, profile and seeds, status, note, chapter."""
+    """One row per claim id: claim, paper value, measured value, run (profile, source, seeds, commit, standing),
+    status (with the staleness reason, if any), note, chapter; and the same parts as separate keys: 'decided'
+    (the status alone), 'profile', 'seeds', 'source' (where the record lives), 'standing', 'commit', 'time'."""
     prof = current_profile() if profile is None else check_choice("profile", profile, PROFILES)
     recs = _records(prof)
     rows = []
     for c in load_claims():
         r = recs.get(c.id, {})
-        chosen = r.get("recorded") or r.get("live")
+        chosen = _choose(r)
         row = {"id": c.id, "claim": c.claim, "paper": c.paper_value, "chapter": CHAPTER_OF.get(c.id, "")}
         if chosen is None:
-            row.update(measured="—", run="—", status="not yet measured",
-                       note=f"to be measured in chapter {CHAPTER_OF.get(c.id, '?')}")
+            row.update(measured="—", run="—", status="not yet measured", decided="not yet measured",
+                       note=f"to be measured in chapter {CHAPTER_OF.get(c.id, '?')}", profile="—", seeds="—",
+                       source="—", standing="—", commit="—", time="—")
         else:
-            seeds = chosen["seeds"]
-            seeds = seeds if isinstance(seeds, str) else ",".join(map(str, seeds)) or "—"
-            kind = "recorded" if chosen.get("_recorded") else "live"
-            run = f"{chosen['profile']} ({kind}), seeds {seeds}"
+            seeds = _seeds_text(chosen.get("seeds", ()))
+            kind = "recorded" if chosen.get("_recorded") or chosen.get("_recorded_run") else "live"
+            stand = standing(chosen)
+            run = (f"{chosen['profile']} ({kind}), seeds {seeds}; {chosen['_source']} at commit "
+                   f"{chosen.get('commit', '?')}; {stand}")
             note = chosen["note"]
-            if chosen is r.get("recorded") and "live" in r:
-                note += f" [live {prof}: {r['live']['measured']}]"
-            stale = staleness(chosen)
+            live = r.get("live")
+            if live is not None and live is not chosen and live["measured"] != chosen["measured"]:
+                note += f" [live {prof}: {live['measured']}]"
+            stale = stand if stand.startswith("stale") else ""
             status = chosen["status"] + (f" ({stale})" if stale else "")
-            row.update(measured=chosen["measured"], run=run, status=status, note=note)
+            row.update(measured=chosen["measured"], run=run, status=status, note=note, decided=chosen["status"],
+                       profile=chosen["profile"], seeds=seeds, source=chosen["_source"], standing=stand,
+                       commit=chosen.get("commit", "?"), time=chosen.get("time", "?"))
         rows.append(row)
     return rows
 

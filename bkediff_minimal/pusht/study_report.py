@@ -153,35 +153,45 @@ def arm_difference(study: dict, a: str, b: str, key: str = "score") -> tuple[flo
     return _diff(arm_metric(study, a, key), arm_metric(study, b, key))
 
 
-def failure_auroc(study: dict, key: str = "rev") -> dict:
-    """AUROC of each rollout's mean `key` ('rev', 'rev_cm', 'fwd', 'drift') as a score for failure (no success
-    within the protocol): per arm ({arm: (auroc, n rollouts, n failures)}; NaN when an arm has one outcome only),
-    'within' (the per-arm AUROCs averaged with weights n over arms with both outcomes) and 'pooled' (all rollouts
-    together, which also ranks arms against each other)."""
+FAILURES = {"no_success": "no success within the protocol's steps",
+            "max_reward": "max reward < 0.5 (the paper's definition)"}
+
+
+def failed_episodes(study: dict, unit: dict, failure: str = "no_success") -> np.ndarray:
+    """Per episode of `unit` (headline sampler): did it fail? `failure`: 'no_success' (no success within the
+    protocol's steps) or 'max_reward' (max reward < 0.5, the paper's definition)."""
+    e = unit["eval"][study["sampler"]]
+    if failure == "no_success":
+        return ~np.asarray(e["success"], bool)
+    if failure == "max_reward":
+        return np.asarray(e["max_reward"], float) < 0.5
+    raise ValueError(f"failure={failure!r}; expected one of {sorted(FAILURES)}")
+
+
+def failure_auroc(study: dict, key: str = "rev", failure: str = "no_success") -> dict:
+    """AUROC of each rollout's mean `key` ('rev', 'rev_cm', 'fwd', 'drift') as a score for failure
+    (`failed_episodes`; default no success within the protocol): per arm ({arm: (auroc, n rollouts, n failures)};
+    NaN when an arm has one outcome only), 'within' (the per-arm AUROCs averaged with weights n over arms with both
+    outcomes, with its Hanley-McNeil standard error 'within_se') and 'pooled' (all rollouts together, which also
+    ranks arms against each other)."""
+    from ..claims.stats import auroc_se
     from .diagnostics import auroc
 
-    S = study["sampler"]
     per, scores, fails = {}, [], []
     for arm in dict.fromkeys(u["arm"] for u in study["units"]):
         us = arm_units(study, arm)
         sc = np.concatenate([np.asarray(u["diag"][f"{key}_episode"], float) for u in us])
-        fl = np.concatenate([~np.asarray(u["eval"][S]["success"], bool) for u in us])
+        fl = np.concatenate([failed_episodes(study, u, failure) for u in us])
         per[arm] = (auroc(sc, fl), len(fl), int(fl.sum()))
         scores.append(sc)
         fails.append(fl)
-    ok = [(a, n) for a, n, _ in per.values() if np.isfinite(a)]
-    within = sum(a * n for a, n in ok) / sum(n for _, n in ok) if ok else float("nan")
+    ok = [(a, n, k) for a, n, k in per.values() if np.isfinite(a)]
+    tot = sum(n for _, n, _ in ok)
+    within = sum(a * n for a, n, _ in ok) / tot if ok else float("nan")
+    within_se = math.sqrt(sum((n / tot * auroc_se(a, k, n - k)) ** 2 for a, n, k in ok)) if ok else float("nan")
     sc, fl = (np.concatenate(scores), np.concatenate(fails)) if scores else (np.zeros(0), np.zeros(0, bool))
-    return {"per_arm": per, "within": float(within), "n_arms_within": len(ok),
-            "pooled": auroc(sc, fl) if len(sc) else float("nan"), "scores": sc, "failed": fl}
-
-
-def _pm(st: dict, d: int = 3) -> str:
-    if st["n"] > 1:
-        return f"{st['mean']:.{d}f} ± {st['sd']:.{d}f} (sd over {st['n']} seeds)"
-    if not np.isfinite(st["se"]):
-        return f"{st['mean']:.{d}f} (1 seed)"
-    return f"{st['mean']:.{d}f} (1 seed, episode s.e. {st['se']:.{d}f})"
+    return {"per_arm": per, "within": float(within), "within_se": float(within_se), "n_arms_within": len(ok),
+            "pooled": auroc(sc, fl) if len(sc) else float("nan"), "scores": sc, "failed": fl, "failure": failure}
 
 
 def _seeds_str(study: dict, arms) -> str:
@@ -196,204 +206,120 @@ def _curve(study: dict, arm: str) -> np.ndarray | None:
     return np.mean([np.asarray(u["eval"][study["sampler"]]["success_curve"], float) for u in us], axis=0)
 
 
-def claims(study: dict) -> list[dict]:
-    """Claim records (dicts for `report.record`) for every PushT claim the collected `study` can answer.
+def val_loss_readings(study: dict, arm: str) -> dict:
+    """Three readings of how much `arm`'s own validation loss varies over the second half of training, each a stat
+    over seeds: 'sd' (its standard deviation), 'abs' (rms epoch-to-epoch change), 'rel' (rms relative change)."""
+    from ..claims.stats import stat
 
-    A claim whose arms are missing from the study is skipped (the report then shows it as not yet measured).
-    The status of each is decided from the numbers by the rule stated in its note.
-    """
-    out: list[dict] = []
-    has = lambda *arms: all(arm_units(study, a) for a in arms)
-    S = study["sampler"]
-    proto = f"{study['score_steps']}-step episodes, sampler {S}"
-
-    if has(MSE_ARM, CM_ARM):  # ------------------------------------------------------------ P1
-        m, c = arm_metric(study, MSE_ARM, "score"), arm_metric(study, CM_ARM, "score")
-        d, se = _diff(c, m)
-        extra = ""
-        xi_better = False
-        if has(CM_XI_ARM):
-            x = arm_metric(study, CM_XI_ARM, "score")
-            dx, sex = _diff(x, m)
-            xi_better = dx > 2 * sex
-            extra = f"; colored-CM-xi {_pm(x)} (difference {dx:+.3f} ± {sex:.3f})"
-        if d > 2 * se and d / max(m["mean"], 1e-9) > 0.05:
-            status = "reproduced"
-        elif xi_better or d > 2 * se:
-            status = "partly"
-        else:
-            status = "not reproduced"
-        out.append(dict(id="P1", measured=f"score colored-CM {_pm(c)} vs white-MSE {_pm(m)} ({proto}); difference "
-                        f"{d:+.3f} ± {se:.3f}{extra}", value={"cm": c, "mse": m}, status=status,
-                        seeds=_seeds_str(study, (CM_ARM, MSE_ARM, CM_XI_ARM)),
-                        note="Rule: reproduced if CM beats MSE by more than 2 s.e. and 5%; partly if only the "
-                             "xi-parameterized CM arm (or a smaller gain) does. The paper's PushT is image-based "
-                             "with an 8M net and 5 seeds; here state-based, 1M net (P15)."))
-
-    alphas = [a for a in sorted(ALPHA_ARMS) if has(ALPHA_ARMS[a])]
-    res = {a: arm_metric(study, ALPHA_ARMS[a], "rev_mean") for a in alphas}
-    paper = {0.0: 0.34, 0.15: 0.28, 0.25: 0.22, 0.5: 0.18, 1.0: 0.11}
-    ids = {0.0: "P2", 0.15: "P3", 0.25: "P4", 0.5: "P5", 1.0: "P6"}
-    for a, cid in ids.items():  # ------------------------------------------------------------ P2-P6
-        if a not in res:
-            continue
-        r = res[a]
-        if a == 0.0:
-            out.append(dict(id=cid, measured=f"mean ||R_rev||_H along rollouts, colored noise, MSE loss: {_pm(r)}",
-                            value=r, status="ill-defined in the paper", seeds=_seeds_str(study, (ALPHA_ARMS[a],)),
-                            note="The paper does not define the residual's normalization, the diffusion times or "
-                                 "the points it is evaluated at, so its absolute value (0.34) has no counterpart; "
-                                 "P3-P6 are compared as changes relative to this arm."))
-            continue
-        if 0.0 not in res:
-            continue
-        rel = r["mean"] / res[0.0]["mean"] - 1
-        prel = paper[a] / paper[0.0] - 1
-        d, se = _diff(r, res[0.0])
-        if d < -2 * se and abs(rel - prel) <= 0.5 * abs(prel):
-            status = "reproduced"
-        elif d < -2 * se:
-            status = "partly"
-        else:
-            status = "not reproduced"
-        out.append(dict(id=cid, measured=f"mean ||R_rev||_H, alpha = {a:g}: {_pm(r)}; change vs alpha = 0: "
-                        f"{100 * rel:+.1f}% (paper {100 * prel:+.1f}%)", value={"residual": r, "rel_change": rel},
-                        status=status, seeds=_seeds_str(study, (ALPHA_ARMS[a], ALPHA_ARMS[0.0])),
-                        note="Rule: reproduced if the residual is lower than at alpha = 0 by more than 2 s.e. and the "
-                             "relative change is within half of the paper's; partly if only the direction holds."))
-
-    if len(alphas) >= 4:  # ------------------------------------------------------------------ P7, P16
-        means = np.array([res[a]["mean"] for a in alphas])
-        diffs = np.diff(means)
-        monotone = bool(np.all(diffs < 0))
-        rho = _spearman(np.array(alphas), means)
-        status = "reproduced" if monotone else ("partly" if rho <= -0.8 else "not reproduced")
-        out.append(dict(id="P7", measured="mean residual over alpha " + ", ".join(
-            f"{a:g}: {res[a]['mean']:.3f}" for a in alphas) + f"; Spearman rho {rho:+.2f}, strictly decreasing: "
-            f"{monotone}", value={"alphas": alphas, "residual": means.tolist(), "spearman": rho}, status=status,
-            seeds=_seeds_str(study, [ALPHA_ARMS[a] for a in alphas]),
-            note="Rule: reproduced if strictly decreasing in alpha, partly if Spearman rho <= -0.8. Seeds: 1 per "
-                 "mixed arm, so neighbouring differences below the episode s.e. are not resolved."))
-        # slopes, not raw jumps: the alphas are unevenly spaced (0.5 -> 1 is twice as wide as 0.25 -> 0.5)
-        slopes = diffs / np.diff(np.array(alphas, float))
-        j = int(np.argmax(np.abs(slopes)))
-        near_half = alphas[j] <= 0.5 <= alphas[j + 1]
-        others = np.delete(np.abs(slopes), j)
-        sharp = bool(len(others) and np.abs(slopes[j]) > 2 * np.median(others))
-        falls = bool(slopes[j] < 0)  # the paper's figure: the residual falls with alpha
-        st16 = ("reproduced" if (near_half and sharp and falls) else
-                "partly" if (near_half and sharp) else "not reproduced")
-        out.append(dict(id="P16", measured=f"steepest change of the mean residual between neighbouring alphas: "
-                        f"{alphas[j]:g} -> {alphas[j + 1]:g}, slope {slopes[j]:+.3f} per unit alpha (median |slope| "
-                        f"of the other intervals {np.median(others) if len(others) else float('nan'):.3f}); the "
-                        f"residual {'falls' if falls else 'rises'} there",
-                        value={"alphas": alphas, "residual": means.tolist(), "slopes": slopes.tolist()},
-                        status=st16, seeds=_seeds_str(study, [ALPHA_ARMS[a] for a in alphas]),
-                        note="'Bifurcation' is not defined in the paper; read here as the steepest interval of the "
-                             "residual against alpha (slope per unit alpha, as the alphas are unevenly spaced) "
-                             "containing 0.5 and more than twice as steep as the median of the others. Reproduced if "
-                             "the residual also falls there (the paper's direction), partly if it rises."))
-
-    if has(MSE_ARM, CM_ARM):  # ------------------------------------------------------------ P8, P9
-        fm, fc = arm_metric(study, MSE_ARM, "final_train_loss"), arm_metric(study, CM_ARM, "final_train_loss")
-        vm, vc = arm_metric(study, MSE_ARM, "final_ema_val_mse"), arm_metric(study, CM_ARM, "final_ema_val_mse")
-        extra = ""
-        if has(CM_XI_ARM):
-            extra = (f"; colored-CM-xi own loss {_pm(arm_metric(study, CM_XI_ARM, 'final_train_loss'), 4)}, val MSE "
-                     f"{_pm(arm_metric(study, CM_XI_ARM, 'final_ema_val_mse'), 4)}")
-        out.append(dict(id="P8", measured=f"final training loss (own loss) CM {_pm(fc, 4)} vs MSE {_pm(fm, 4)}; "
-                        f"fair comparison, validation noise-MSE of the EMA on one draw: CM {_pm(vc, 4)} vs MSE "
-                        f"{_pm(vm, 4)}{extra}", value={"train_cm": fc, "train_mse": fm, "val_cm": vc, "val_mse": vm},
-                        status="ill-defined in the paper", seeds=_seeds_str(study, (CM_ARM, MSE_ARM)),
-                        note="The CM and MSE losses weight the noise modes by 1/lambda_k and 1: their values are on "
-                             "different scales, so 'CM loss lower than MSE loss' compares nothing; the chapter "
-                             "shows the fair comparison on the same validation noise."))
-        cm_v = _val_variability(study, CM_ARM)
-        ms_v = _val_variability(study, MSE_ARM)
-        out.append(dict(id="P9", measured=f"epoch-to-epoch variability of the validation loss (relative, second half "
-                        f"of training): MSE {ms_v:.4f} vs CM {cm_v:.4f}", value={"mse": ms_v, "cm": cm_v},
-                        status="reproduced" if ms_v > cm_v else "not reproduced",
-                        seeds=_seeds_str(study, (CM_ARM, MSE_ARM)),
-                        note="Measured as the rms of relative changes of each arm's own validation loss between "
-                             "consecutive epochs over the second half of training (scale-free), mean over seeds."))
-
-        cm_c, ms_c = _curve(study, CM_ARM), _curve(study, MSE_ARM)  # ------------------------ P10, P11
-        k = study["score_steps"]
-        sc, sm = arm_metric(study, CM_ARM, "success_rate"), arm_metric(study, MSE_ARM, "success_rate")
-        d, se = _diff(sc, sm)
-        out.append(dict(id="P10", measured=f"success rate by step {k}: CM {_pm(sc, 2)} vs MSE {_pm(sm, 2)}; mean of "
-                        f"the cumulative success curve over steps 1-{k}: CM {cm_c[:k].mean():.3f} vs MSE "
-                        f"{ms_c[:k].mean():.3f}", value={"cm": sc, "mse": sm, "area_cm": float(cm_c[:k].mean()),
-                                                          "area_mse": float(ms_c[:k].mean())},
-                        status="reproduced" if d > 2 * se else "not reproduced",
-                        seeds=_seeds_str(study, (CM_ARM, MSE_ARM)),
-                        note="'Cumulative per-step success' read as the fraction of episodes solved by step t; "
-                             "rule: reproduced if CM's success rate exceeds MSE's by more than 2 s.e."))
-        T = len(cm_c)
-        adv = cm_c - ms_c
-        edges = [0, 100, 200, 300, T] if T > 300 else [0, T // 3, 2 * T // 3, T]
-        gains = [float(adv[b - 1] - (adv[a - 1] if a else 0.0)) for a, b in zip(edges[:-1], edges[1:])]
-        late = int(np.argmax(gains)) == len(gains) - 1 and gains[-1] > 0
-        out.append(dict(id="P11", measured="growth of the CM - MSE success advantage per window of steps: " + ", ".join(
-            f"[{a}, {b}): {g:+.3f}" for a, b, g in zip(edges[:-1], edges[1:], gains)) + f" (rollouts of {T} steps)",
-            value={"edges": edges, "gains": gains}, status="reproduced" if late else "not reproduced",
-            seeds=_seeds_str(study, (CM_ARM, MSE_ARM)),
-            note="Rule: reproduced if the advantage grows most, and positively, in the last window (steps 300-400)."))
-
-    if study["units"]:  # -------------------------------------------------------------------- P12
-        fa = failure_auroc(study, "rev")
-        rr, fail, a, a_within = fa["scores"], fa["failed"], fa["pooled"], fa["within"]
-        hi, lo = rr > 0.15, rr < 0.10
-        q_hi = float(np.mean(fail[hi])) if hi.any() else float("nan")
-        q_lo = float(np.mean(~fail[lo])) if lo.any() else float("nan")
-        lit = bool(hi.any() and q_hi == 1.0 and lo.any() and q_lo > 0.9)
-        status = ("reproduced" if (lit and a_within >= 0.8) else
-                  "partly" if (np.isfinite(a_within) and a_within >= 0.65) else "not reproduced")
-        out.append(dict(id="P12", measured=f"{len(rr)} rollouts: AUROC of the rollout's mean residual for failure "
-                        f"within arms {a_within:.2f} ({fa['n_arms_within']} arms with both outcomes), pooled over arms {a:.2f}; "
-                        f"residual > 0.15: {hi.sum()} rollouts, {q_hi:.2f} fail; < 0.10: {lo.sum()} rollouts, "
-                        f"{q_lo:.2f} succeed", value={"auroc_within": a_within, "auroc_pooled": a, "n": int(len(rr)),
-                                                       "fail_above": q_hi, "succeed_below": q_lo},
-                        status=status, seeds=_seeds_str(study, list(dict.fromkeys(u["arm"] for u in study["units"]))),
-                        note="'Fail' = no success within the 300-step protocol. Rule: reproduced if the paper's "
-                             "thresholds hold on our residual scale and the within-arm AUROC (the pooled one also "
-                             "ranks arms) is >= 0.8; partly if >= 0.65. The thresholds depend on the residual's "
-                             "undefined normalization (P2)."))
-
-    if has(MSE_ARM, CM_ARM) and any(has(ALPHA_ARMS[a]) for a in (0.5, 0.75)):  # ---------- P13
-        m, c = arm_metric(study, MSE_ARM, "score"), arm_metric(study, CM_ARM, "score")
-        gain = c["mean"] - m["mean"]
-        parts = {a: arm_metric(study, ALPHA_ARMS[a], "score") for a in (0.5, 0.75) if has(ALPHA_ARMS[a])}
-        frac = {a: (p["mean"] - m["mean"]) / gain if abs(gain) > 1e-9 else float("nan") for a, p in parts.items()}
-        _, se = _diff(c, m)
-        if gain <= 2 * se:
-            status = "not reproduced"  # the premise (a CM gain over MSE) does not hold here
-            why = (f"CM's own improvement over MSE ({gain:+.3f} ± {se:.3f}) is not significant here, so a fraction "
-                   "of it is not measurable.")
-        else:
-            status = "reproduced" if all(f > 0.8 for f in frac.values()) else "not reproduced"
-            why = "Rule: reproduced if every mixed arm reaches > 80% of (score CM - score MSE)."
-        out.append(dict(id="P13", measured="score " + ", ".join(f"alpha {a:g}: {_pm(p)}" for a, p in parts.items())
-                        + f"; fraction of the CM - MSE gain ({gain:+.3f}): " + ", ".join(
-                            f"{a:g}: {f:.2f}" for a, f in frac.items()), value={"fraction": frac, "gain": gain},
-                        status=status, seeds=_seeds_str(study, [MSE_ARM, CM_ARM] + [ALPHA_ARMS[a] for a in parts]),
-                        note=why))
-    return out
-
-
-def _spearman(x: np.ndarray, y: np.ndarray) -> float:
-    rx, ry = np.argsort(np.argsort(x)), np.argsort(np.argsort(y))
-    return float(np.corrcoef(rx, ry)[0, 1]) if len(x) > 1 else float("nan")
-
-
-def _val_variability(study: dict, arm: str) -> float:
-    vals = []
+    per = {"sd": [], "abs": [], "rel": []}
     for u in arm_units(study, arm):
         v = np.asarray(u["train"]["history"]["val_loss"], float)
         v = v[len(v) // 2:]
         if len(v) > 2:
-            vals.append(float(np.sqrt(np.mean((np.diff(v) / v[:-1]) ** 2))))
-    return float(np.mean(vals)) if vals else float("nan")
+            per["sd"].append(float(np.std(v, ddof=1)))
+            per["abs"].append(float(np.sqrt(np.mean(np.diff(v) ** 2))))
+            per["rel"].append(float(np.sqrt(np.mean((np.diff(v) / v[:-1]) ** 2))))
+    return {k: stat(vals) for k, vals in per.items()}
+
+
+def _window_gains(study: dict, edges) -> tuple[list[float], list[float]]:
+    """Growth of the CM - MSE success advantage per window of steps, from the mean success curves, and its
+    standard error from the share of episodes first succeeding in each window (binomial, per arm)."""
+    from ..claims.stats import binomial_se
+
+    cm_c, ms_c = _curve(study, CM_ARM), _curve(study, MSE_ARM)
+    adv = cm_c - ms_c
+    gains = [float(adv[b - 1] - (adv[a - 1] if a else 0.0)) for a, b in zip(edges[:-1], edges[1:])]
+    ses = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        var = 0.0
+        for arm in (CM_ARM, MSE_ARM):
+            st = np.concatenate([np.asarray(u["eval"][study["sampler"]].get("success_step", []), int)
+                                 for u in arm_units(study, arm)])
+            if not len(st):
+                var = float("nan")
+                break
+            var += binomial_se(float(np.mean((st > a) & (st <= b))), len(st)) ** 2
+        ses.append(math.sqrt(var) if np.isfinite(var) else float("nan"))
+    return gains, ses
+
+
+def _p12_reading(study: dict, failure: str) -> dict:
+    from ..claims.pusht import P12_HIGH, P12_LOW
+
+    fa = failure_auroc(study, "rev", failure)
+    rr, fail = fa["scores"], fa["failed"]
+    hi, lo = rr > P12_HIGH, rr < P12_LOW
+    return {"auroc_within": fa["within"], "auroc_within_se": fa["within_se"], "auroc_pooled": fa["pooled"],
+            "n_arms_within": fa["n_arms_within"], "n_above": int(hi.sum()),
+            "fail_above": float(np.mean(fail[hi])) if hi.any() else float("nan"), "n_below": int(lo.sum()),
+            "succeed_below": float(np.mean(~fail[lo])) if lo.any() else float("nan")}
+
+
+def claims(study: dict) -> list[dict]:
+    """Claim records (dicts for `report.record`) for every PushT claim the collected `study` can answer.
+
+    This function only collects the numbers; each status, measured text and note comes from the claim's rule in
+    `bkediff_minimal.claims.pusht`. A claim whose arms are missing from the study is skipped (the report then
+    shows it as not yet measured).
+    """
+    from ..claims import decide
+
+    out = []
+    has = lambda *arms: all(arm_units(study, a) for a in arms)  # noqa: E731
+    S = study["sampler"]
+    metric = lambda arm, key: arm_metric(study, arm, key)  # noqa: E731
+
+    if has(MSE_ARM, CM_ARM):
+        out.append(decide("P1", cm=metric(CM_ARM, "score"), mse=metric(MSE_ARM, "score"),
+                          xi=metric(CM_XI_ARM, "score") if has(CM_XI_ARM) else None,
+                          protocol=f"{study['score_steps']}-step episodes, sampler {S}",
+                          seeds=_seeds_str(study, (CM_ARM, MSE_ARM, CM_XI_ARM))))
+    alphas = [a for a in sorted(ALPHA_ARMS) if has(ALPHA_ARMS[a])]
+    res = {a: metric(ALPHA_ARMS[a], "rev_mean") for a in alphas}
+    def optional(arm, key):  # a metric every unit of `arm` carries, else None
+        us = arm_units(study, arm)
+        return metric(arm, key) if us and all(key in u["diag"] for u in us) else None
+
+    if 0.0 in res:
+        out.append(decide("P2", colored_mse=res[0.0], white_mse=optional(MSE_ARM, "rev_mean"),
+                          drift_colored_mse=optional(ZERO_ALPHA_ARM, "drift_mean"),
+                          drift_white_mse=optional(MSE_ARM, "drift_mean"),
+                          seeds=_seeds_str(study, (ZERO_ALPHA_ARM, MSE_ARM))))
+        for a, cid in ((0.15, "P3"), (0.25, "P4"), (0.5, "P5"), (1.0, "P6")):
+            if a in res:
+                out.append(decide(cid, residual=res[a], base=res[0.0],
+                                  seeds=_seeds_str(study, (ALPHA_ARMS[a], ALPHA_ARMS[0.0]))))
+    if len(alphas) >= 4:
+        sd = _seeds_str(study, [ALPHA_ARMS[a] for a in alphas])
+        out.append(decide("P7", alphas=alphas, residuals=res, seeds=sd))
+        out.append(decide("P16", alphas=alphas, residual_means=[res[a]["mean"] for a in alphas], seeds=sd))
+    if has(MSE_ARM, CM_ARM):
+        sd = _seeds_str(study, (CM_ARM, MSE_ARM))
+        xi = has(CM_XI_ARM)
+        out.append(decide("P8", train_cm=metric(CM_ARM, "final_train_loss"), train_mse=metric(MSE_ARM, "final_train_loss"),
+                          val_cm=metric(CM_ARM, "final_ema_val_mse"), val_mse=metric(MSE_ARM, "final_ema_val_mse"),
+                          train_xi=metric(CM_XI_ARM, "final_train_loss") if xi else None,
+                          val_xi=metric(CM_XI_ARM, "final_ema_val_mse") if xi else None, seeds=sd))
+        out.append(decide("P9", mse=val_loss_readings(study, MSE_ARM), cm=val_loss_readings(study, CM_ARM), seeds=sd))
+        k = study["score_steps"]
+        cm_c, ms_c = _curve(study, CM_ARM), _curve(study, MSE_ARM)
+        out.append(decide("P10", cm=metric(CM_ARM, "success_rate"), mse=metric(MSE_ARM, "success_rate"),
+                          area_cm=float(cm_c[:k].mean()), area_mse=float(ms_c[:k].mean()), steps=k, seeds=sd))
+        T = len(cm_c)
+        edges = [0, 100, 200, 300, T] if T > 300 else [0, T // 3, 2 * T // 3, T]
+        gains, ses = _window_gains(study, edges)
+        out.append(decide("P11", edges=edges, gains=gains, ses=ses, seeds=sd))
+    if study["units"] and all("max_reward" in u["eval"][S] for u in study["units"]):
+        arms = list(dict.fromkeys(u["arm"] for u in study["units"]))
+        n = int(sum(len(u["diag"]["rev_episode"]) for u in study["units"]))
+        out.append(decide("P12", paper=_p12_reading(study, "max_reward"), no_success=_p12_reading(study, "no_success"),
+                          n=n, steps=study["score_steps"], seeds=_seeds_str(study, arms)))
+    if has(MSE_ARM, CM_ARM) and any(has(ALPHA_ARMS[a]) for a in (0.5, 0.75)):
+        mixed = {a: metric(ALPHA_ARMS[a], "score") for a in (0.5, 0.75) if has(ALPHA_ARMS[a])}
+        out.append(decide("P13", mse=metric(MSE_ARM, "score"), cm=metric(CM_ARM, "score"), mixed=mixed,
+                          seeds=_seeds_str(study, [MSE_ARM, CM_ARM] + [ALPHA_ARMS[a] for a in mixed])))
+    return [d.as_record() for d in out]
 
 
 # ---------------------------------------------------------------------------------------------- record
@@ -406,7 +332,6 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
     """
     from ..experiments.canary import experiment as recorded_experiment, record as record_canary
     from ..experiments.recorded import write_provenance
-    from ..report import record as record_claim
     from .study import unit_source_hash
 
     root = Path(root) if root else study_root(profile)
@@ -495,20 +420,37 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
                      complete=study["complete"], rollouts_shown=best_states,
                      units_with_other_source=[u["name"] for u in units if not u["source_current"]],
                      command=f"python -m bkediff_minimal pusht-study --profile {profile} --jobs 2 (then --record)")
-    for f in (out / "claims").glob("*.json") if (out / "claims").exists() else []:
-        f.unlink()  # claims of an earlier record that the current units may no longer answer
-    ids = []
-    for c in claims(study):
-        note = c["note"] + ("" if study["complete"] else
-                            f" Partial study: {len(study['units'])} of {len(study['planned'])} units finished "
-                            f"(not run: {', '.join(missing_units(study))}).")
-        record_claim(c["id"], c["measured"], status=c["status"], note=note, value=_jsonable(c["value"]),
-                     seeds=c["seeds"], produced_by=[record], experiment=EXPERIMENT, profile=profile, recorded=True)
-        ids.append(c["id"])
+    ids = record_claims(study, profile)
     record_canary(EXPERIMENT)
     return (f"recorded {len(study['units'])}/{len(study['planned'])} units to {out}: training {wall / 3600:.2f} h "
             f"({tflop:.0f} TFLOP), evaluation + diagnostics {eval_wall / 3600:.2f} h; weights "
             f"{sorted(weights)}; claims {ids}")
+
+
+def record_claims(study: dict, profile: str = "full") -> list[str]:
+    """Write the claims `study` answers as the recorded study's claim records (``results/pusht/claims/``),
+    replacing the earlier ones; a partial study's notes name the units not run. Returns the ids written."""
+    from ..claims import record_decisions
+
+    folder = results_root() / EXPERIMENT / "claims"
+    for f in folder.glob("*.json") if folder.exists() else []:
+        f.unlink()  # claims of an earlier record that the current units may no longer answer
+    suffix = "" if study["complete"] else (f" Partial study: {len(study['units'])} of {len(study['planned'])} units "
+                                           f"finished (not run: {', '.join(missing_units(study))}).")
+    cl = claims(study)
+    record_decisions(cl, experiment=EXPERIMENT, profile=profile, recorded=True, note_suffix=suffix,
+                     produced_by=[record])
+    return [c["id"] for c in cl]
+
+
+def rederive_recorded_claims() -> list[str]:
+    """Recompute the recorded study's claims from its recorded files (``summary.json``, ``curves.json``,
+    ``episodes.npz``; the unit folders are not needed) with today's claim rules, and rewrite
+    ``results/pusht/claims/``. The study's numbers, provenance and canary are left as they are. Returns the ids."""
+    study = recorded_study()
+    if study is None:
+        raise FileNotFoundError(f"no recorded study under {results_root() / EXPERIMENT}")
+    return record_claims(study, study["summary"].get("profile", "full"))
 
 
 def missing_units(study: dict) -> list[str]:

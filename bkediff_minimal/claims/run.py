@@ -1,0 +1,157 @@
+"""Recompute every chapter's claims without building the book: ``python -m bkediff_minimal claims``.
+
+``python -m bkediff_minimal claims --profile ci|book [--record] [--chapters STEM ...]`` executes the chapters that
+measure a claim as notebooks (jupytext reads each MyST chapter, a fresh ``python3`` kernel runs it headless,
+`experiments.chapter.execute_chapter`; no HTML), in book order, in the given profile, on the usual artifact cache
+(so a run after a book build is quick). Every chapter writes its records to ``_artifacts/claims/<profile>/``;
+with ``--record`` they are also written to ``results/claims/<profile>/`` (``BKEDIFF_RECORD_CLAIMS``, see
+`claims.records`), together with ``provenance.json`` (profile, commit, machine, wall time and claim ids per
+chapter). After a complete ``--record`` run, records of ids that no chapter wrote any more are removed.
+
+``python -m bkediff_minimal claims --recorded pusht`` re-derives the recorded PushT study's claims from its
+recorded files with today's rules (`pusht.study_report.rederive_recorded_claims`).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from .records import RECORD_ENV, live_dir, read_records, recorded_dir
+
+PROVENANCE = "provenance.json"
+
+
+def claim_chapters() -> list[str]:
+    """Stems of the chapters that record a claim, in book order (`report.CHAPTER_OF`)."""
+    from ..experiments.chapter import book_chapters
+    from ..report import CHAPTER_OF
+
+    measuring = set(CHAPTER_OF.values())
+    return [c for c in book_chapters() if c in measuring]
+
+
+def _written_since(profile: str, t0: float) -> list[str]:
+    folder = live_dir(profile)
+    return sorted(p.stem for p in folder.glob("*.json") if p.stat().st_mtime >= t0 - 1e-3)
+
+
+def _print(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def run_chapters(profile: str, chapters: list[str] | None = None, record: bool = False, timeout: int = 3600,
+                 log=_print) -> dict:
+    """Execute `chapters` (default: every chapter with a claim) in `profile`; returns ``{"chapters": {stem:
+    {"wall_s", "claims", "error"}}, "ok", "wall_s"}`` and, with `record`, writes ``results/claims/<profile>/``."""
+    from ..experiments.chapter import execute_chapter
+    from ..experiments.config import PROFILES
+    from ..experiments.recorded import git_commit, machine_description
+
+    if profile not in PROFILES:
+        raise ValueError(f"profile={profile!r} is not a profile; expected one of {', '.join(PROFILES)}")
+    every = claim_chapters()
+    chapters = every if chapters is None else list(chapters)
+    unknown = [c for c in chapters if c not in every]
+    if unknown:
+        raise ValueError(f"chapters {unknown} record no claim; expected some of {', '.join(every)}")
+    env = {RECORD_ENV: profile if record else "", "BKEDIFF_PROGRESS": os.environ.get("BKEDIFF_PROGRESS", "0"),
+           "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")}
+    t_start = time.time()
+    out: dict = {"profile": profile, "chapters": {}, "ok": True}
+    for stem in chapters:
+        t0 = time.time()
+        log(f"{stem} ({profile}) ...")
+        entry: dict = {}
+        try:
+            res = execute_chapter(stem, profile, env=env, timeout=timeout)
+            entry["wall_s"] = round(res["seconds"], 1)
+        except Exception as e:  # noqa: BLE001 - a failing chapter is reported, the others still run
+            entry["wall_s"] = round(time.time() - t0, 1)
+            entry["error"] = f"{type(e).__name__}: {str(e).strip().splitlines()[-1][:300] if str(e).strip() else ''}"
+            out["ok"] = False
+        entry["claims"] = _written_since(profile, t0)
+        entry["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        out["chapters"][stem] = entry
+        log(f"  {entry['wall_s']:.0f} s, claims {', '.join(entry['claims']) or 'none'}"
+            + (f"; FAILED: {entry['error']}" if "error" in entry else ""))
+    out["wall_s"] = round(time.time() - t_start, 1)
+    if record:
+        folder = recorded_dir(profile)
+        folder.mkdir(parents=True, exist_ok=True)
+        written = {i for e in out["chapters"].values() for i in e["claims"]}
+        if out["ok"] and chapters == every:  # a complete run: what no chapter wrote any more is gone
+            for rid, rec in read_records(folder).items():
+                if rid not in written:
+                    Path(rec["_path"]).unlink()
+        prov_path = folder / PROVENANCE
+        prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
+        chapters_prov = dict(prov.get("chapters", {}))
+        chapters_prov.update(out["chapters"])
+        prov = {"profile": profile, "command": f"python -m bkediff_minimal claims --profile {profile} --record"
+                + ("" if chapters == every else " --chapters " + " ".join(chapters)),
+                "commit": git_commit() or "unknown", "machine": machine_description(),
+                "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_s": out["wall_s"], "complete": out["ok"]
+                and set(chapters_prov) >= set(every),
+                "chapters": {c: chapters_prov[c] for c in every if c in chapters_prov}}
+        from ..experiments.artifacts import atomic_write_text
+
+        atomic_write_text(prov_path, json.dumps(prov, indent=1) + "\n")
+        out["recorded_to"] = str(folder)
+    return out
+
+
+def summary(profile: str, ids=None) -> str:
+    """One line per claim record of `profile` written on this machine: id, status, measured (shortened)."""
+    from .records import load_claims
+
+    recs = read_records(live_dir(profile))
+    lines = []
+    for c in load_claims():
+        if c.id in recs and (ids is None or c.id in ids):
+            r = recs[c.id]
+            m = r["measured"] if len(r["measured"]) <= 110 else r["measured"][:107] + "..."
+            lines.append(f"{c.id:>4}  {r['status']:<25} {m}")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------ command
+def _args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", default=None, choices=("ci", "book", "full", "paper"),
+                   help="profile to run the chapters in (default: BKEDIFF_PROFILE, else book)")
+    p.add_argument("--record", action="store_true",
+                   help="also write the records to results/claims/<profile>/ with provenance.json")
+    p.add_argument("--chapters", nargs="+", metavar="STEM", help="only these chapters (default: all with claims)")
+    p.add_argument("--timeout", type=int, default=3600, help="seconds per cell (default 3600)")
+    p.add_argument("--recorded", metavar="EXPERIMENT", choices=("pusht",),
+                   help="instead: re-derive the claims of a recorded experiment from its recorded files")
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.recorded:
+        from ..pusht.study_report import rederive_recorded_claims
+
+        ids = rederive_recorded_claims()
+        print(f"re-derived {len(ids)} claims of results/{args.recorded}/claims/: {', '.join(ids)}")
+        return 0
+    from ..experiments.config import current_profile
+
+    profile = args.profile or current_profile()
+    res = run_chapters(profile, args.chapters, record=args.record, timeout=args.timeout)
+    ids = {i for e in res["chapters"].values() for i in e["claims"]}
+    print(summary(profile, ids))
+    print(f"{len(ids)} claims from {len(res['chapters'])} chapters in {res['wall_s']:.0f} s (profile {profile})"
+          + (f"; recorded to {res['recorded_to']}" if "recorded_to" in res else ""))
+    if not res["ok"]:
+        failed = [c for c, e in res["chapters"].items() if "error" in e]
+        print(f"failed chapters: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+COMMANDS = {"claims": ("recompute every chapter's claims headless in a profile (no HTML); --record writes "
+                       "results/claims/<profile>/; --recorded pusht re-derives the recorded study's claims",
+                       _args, _run)}
