@@ -25,7 +25,12 @@ book: $(STAMP)
 	BKEDIFF_PROFILE=$(PROFILE) $(BIN)/jupyter-book build . --all
 	@echo "The book: _build/html/index.html (profile $(PROFILE))"
 
-test: unit notebooks strict-book browser
+test: lint unit notebooks strict-book browser
+
+# ruff (pinned in requirements.txt, configured in pyproject.toml): pyflakes, pycodestyle, import order, bugbear
+.PHONY: lint
+lint: $(STAMP)
+	$(BIN)/ruff check .
 
 unit: $(STAMP)
 	$(BIN)/python -m pytest tests

@@ -232,7 +232,8 @@ def record(out: Path) -> int:
         random_policy_baseline="not measured by this script")
     record_canary("pusht_recipe_sweep")
     print(f"wrote {folder / 'runs.json'} ({len(rows)} runs) and {prov}"
-          + (f"; missing: {missing}" if missing else "") + (f"; skipped (config mismatch): {skipped}" if skipped else ""))
+          + (f"; missing: {missing}" if missing else "")
+          + (f"; skipped (config mismatch): {skipped}" if skipped else ""))
     return 0
 
 

@@ -294,7 +294,8 @@ class GaussianDenoiser:
         self.t_p, self.d = noise.t_p, int(d)
         n = self.t_p * self.d
         if self.Sigma.shape != (n, n):
-            raise ValueError(f"data_cov must be ({n}, {n}) for t_p={self.t_p}, d={self.d}; got {tuple(self.Sigma.shape)}")
+            raise ValueError(f"data_cov must be ({n}, {n}) for t_p={self.t_p}, d={self.d}; "
+                             f"got {tuple(self.Sigma.shape)}")
         self.Cn = full_covariance(noise, self.d)
         self.schedule, self.perturb = schedule, float(perturb)
 

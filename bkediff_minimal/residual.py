@@ -37,7 +37,6 @@ d_s is piecewise constant in its dependence on the interpolation (kinks at integ
 """
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import numpy as np
@@ -129,7 +128,7 @@ def trace_C_hessian(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor,
         k = Zc.shape[0]
         X = x.repeat(k, 1, 1)
         V = Zc.repeat_interleave(B, dim=0)
-        second = jvp(lambda y: jvp(fn, (y,), (V,))[1], (X,), (V,))[1]
+        second = jvp(lambda y: jvp(fn, (y,), (V,))[1], (X,), (V,))[1]  # noqa: B023 - called right here
         parts.append(second.reshape(k, B, *second.shape[1:]))
     per = torch.cat(parts)
     if not reduce:

@@ -281,7 +281,8 @@ def cameron_martin_norm_sq(h, spectrum: MercerSpectrum, rtol: float = 1e-10) -> 
     The truncation is what makes the sum computable at all: the smallest Nyström eigenvalues sit at round-off
     level. With rtol = 0 the sum equals the discrete form h^T K^{-1} h exactly, for any positive weights: with
     h_k = u_k^T W^{1/2} h, sum_k h_k^2 / lambda_k = h^T W^{1/2} (W^{1/2} K W^{1/2})^{-1} W^{1/2} h = h^T K^{-1} h
-    (see `cameron_martin_norm_sq_gram`); the two differ only by the truncation. h of shape (t_p,) gives a float; (..., t_p, channels) sums the channels.
+    (see `cameron_martin_norm_sq_gram`); the two differ only by the truncation. h of shape (t_p,) gives a float;
+    (..., t_p, channels) sums the channels.
     """
     rtol = float(rtol)
     if not 0.0 <= rtol < 1.0:
@@ -349,7 +350,8 @@ def gaussian_kl(cov0, cov1, mean0=None, mean1=None, max_jitter: float = 1e-2) ->
     L1, _ = stable_cholesky(S1, max_jitter=max_jitter, name="cov1")
     A = _tri_solve(L1, L0)  # L1^{-1} L0: tr(S1^{-1} S0) = ||A||_F^2
     dm = np.zeros(n) if mean0 is None and mean1 is None else (
-        (np.zeros(n) if mean1 is None else np.asarray(mean1, float)) - (np.zeros(n) if mean0 is None else np.asarray(mean0, float)))
+        (np.zeros(n) if mean1 is None else np.asarray(mean1, float))
+        - (np.zeros(n) if mean0 is None else np.asarray(mean0, float)))
     z = _tri_solve(L1, dm[:, None])[:, 0]
     logdet = 2 * (np.sum(np.log(np.diag(L1))) - np.sum(np.log(np.diag(L0))))
     return float(0.5 * (np.sum(A**2) - n + z @ z + logdet))
@@ -389,7 +391,8 @@ def growth_exponent(sizes, values) -> float:
     """Slope p of the log-log least-squares fit values ~ sizes^p (how a quantity scales with the resolution)."""
     sizes, values = np.asarray(sizes, dtype=float), np.asarray(values, dtype=float)
     if sizes.shape != values.shape or sizes.ndim != 1 or sizes.size < 2:
-        raise ValueError(f"sizes and values must be 1-D arrays of the same length >= 2, got {sizes.shape}, {values.shape}")
+        raise ValueError(f"sizes and values must be 1-D arrays of the same length >= 2, got {sizes.shape}, "
+                         f"{values.shape}")
     if np.any(sizes <= 0) or np.any(values <= 0):
         raise ValueError("sizes and values must be > 0 for a log-log fit")
     return float(np.polyfit(np.log(sizes), np.log(values), 1)[0])

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from bkediff_minimal.conwip.bottleneck import detection_metrics, station_residual
-from bkediff_minimal.diffusion import GaussianDenoiser, full_covariance
+from bkediff_minimal.diffusion import GaussianDenoiser
 from bkediff_minimal.kernels import matern_gram, time_grid
 from bkediff_minimal.noise import ColoredNoise
 

@@ -7,8 +7,7 @@ import torch
 
 from bkediff_minimal.conwip.configs import ForecastConfig
 from bkediff_minimal.conwip.datasets import split_windows
-from bkediff_minimal.conwip.forecast_eval import event_metrics, rmse_metrics
-from bkediff_minimal.conwip.forecast_eval import sample_paths
+from bkediff_minimal.conwip.forecast_eval import event_metrics, rmse_metrics, sample_paths
 from bkediff_minimal.conwip.forecasters import train_infdiff, train_lstm
 
 

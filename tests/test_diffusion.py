@@ -5,14 +5,22 @@ import numpy as np
 import pytest
 import torch
 
-from bkediff_minimal.diffusion import (GaussianDenoiser, GaussianMixtureDenoiser, NoiseSchedule, algorithm1_sample,
-                                       ddim_sample, ddim_timesteps, ddpm_sample, exact_output_covariance,
-                                       full_covariance, posterior, predict_x0, q_sample)
+from bkediff_minimal.diffusion import (
+    GaussianDenoiser,
+    GaussianMixtureDenoiser,
+    NoiseSchedule,
+    algorithm1_sample,
+    ddim_sample,
+    ddim_timesteps,
+    ddpm_sample,
+    exact_output_covariance,
+    full_covariance,
+    posterior,
+    predict_x0,
+    q_sample,
+)
 from bkediff_minimal.kernels import matern_gram, time_grid
 from bkediff_minimal.noise import ColoredNoise, WhiteNoise
-
-
-
 
 
 def data_cov(t_p, d):

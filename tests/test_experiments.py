@@ -121,7 +121,6 @@ def test_report_marks_stale_records(monkeypatch, tmp_path):
 
 
 def test_shipped_claims_match_shared_copy():
-    from pathlib import Path
 
     from bkediff_minimal.paths import package_data, repo_root
 

@@ -2,9 +2,16 @@
 import numpy as np
 import pytest
 
-from bkediff_minimal.hj.dispatch import (DispatchModel, dispatch_grid, envelope, failure_margin,
-                                         paper_text_dynamics, public_dynamics, public_envelope_closed_form,
-                                         safe_fraction)
+from bkediff_minimal.hj.dispatch import (
+    DispatchModel,
+    dispatch_grid,
+    envelope,
+    failure_margin,
+    paper_text_dynamics,
+    public_dynamics,
+    public_envelope_closed_form,
+    safe_fraction,
+)
 
 
 def test_failure_margin_sign_and_zero_horizon_fraction():

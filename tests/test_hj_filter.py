@@ -5,8 +5,7 @@ import pytest
 from bkediff_minimal.conwip.line import LineConfig
 from bkediff_minimal.hj.dispatch import dispatch_grid, public_dynamics, public_envelope_closed_form
 from bkediff_minimal.hj.filter import SafetyFilter
-from bkediff_minimal.hj.line_filter import (FilterConfig, evaluate_filter, false_positive_checks, line_events,
-                                            run_pair)
+from bkediff_minimal.hj.line_filter import FilterConfig, evaluate_filter, false_positive_checks, line_events, run_pair
 
 
 def _filter(margin=0.5, T=16.0):

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from bkediff_minimal.hj.dynamics import FiniteControlDynamics, constant_drift, integrator
-from bkediff_minimal.hj.grid import Grid, uniform_grid
+from bkediff_minimal.hj.grid import uniform_grid
 from bkediff_minimal.hj.solver import one_sided_derivatives, solve
 
 

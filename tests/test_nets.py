@@ -5,9 +5,6 @@ import torch
 from bkediff_minimal.nets import ConditionalResidualBlock1D, ConditionalUnet1D, LSTMForecaster, count_parameters
 
 
-
-
-
 def block_params(ci, co, cond, k):
     """Hand count of one ConditionalResidualBlock1D with FiLM scale+bias."""
     n = ci * co * k + co + 2 * co          # conv1 + GroupNorm(affine)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from bkediff_minimal.kernels import matern_gram, time_grid
+from bkediff_minimal.kernels import time_grid
 from bkediff_minimal.losses import (
     cameron_martin_loss,
     cameron_martin_loss_spectral,

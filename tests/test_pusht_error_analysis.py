@@ -126,7 +126,8 @@ def test_denoiser_gap_zero_for_identical_denoisers():
 
 
 def _row(early, late, n_early, score, good_alone=0.9, bad_alone=0.3, se=0.01):
-    return dict(early=early, late=late, n_early=n_early, vs={"g": (score - good_alone, se), "b": (score - bad_alone, se)})
+    return dict(early=early, late=late, n_early=n_early,
+                vs={"g": (score - good_alone, se), "b": (score - bad_alone, se)})
 
 
 def test_damage_shares_on_synthetic_rows():

@@ -2,8 +2,17 @@
 import numpy as np
 import pytest
 
-from bkediff_minimal.pusht.expert import (T_HULL, PushTExpert, _dist_to_t, _inflated_hull, _inside_convex,
-                                          contact_candidates, pose_error, route_around, run_expert_episode)
+from bkediff_minimal.pusht.expert import (
+    T_HULL,
+    PushTExpert,
+    _dist_to_t,
+    _inflated_hull,
+    _inside_convex,
+    contact_candidates,
+    pose_error,
+    route_around,
+    run_expert_episode,
+)
 from bkediff_minimal.pusht.geometry import AGENT_RADIUS, GOAL_POSE
 
 

@@ -7,14 +7,27 @@ import numpy as np
 import pytest
 import torch
 
+from bkediff_minimal.diffusion import q_sample
 from bkediff_minimal.experiments.artifacts import Checkpointer, save_state_dict
 from bkediff_minimal.losses import loss_by_name
-from bkediff_minimal.pusht.policy import (ACTION_HIGH, ACTION_LOW, DiffusionPolicy, MinMaxNormalizer, PolicySpec,
-                                          PushTWindowDataset, gather_windows, window_indices)
-from bkediff_minimal.pusht.train import (PolicyTrainConfig, cosine_with_warmup, ema_decay, parse_arm,
-                                         split_episodes, train_policy)
-from bkediff_minimal.diffusion import q_sample
-
+from bkediff_minimal.pusht.policy import (
+    ACTION_HIGH,
+    ACTION_LOW,
+    DiffusionPolicy,
+    MinMaxNormalizer,
+    PolicySpec,
+    PushTWindowDataset,
+    gather_windows,
+    window_indices,
+)
+from bkediff_minimal.pusht.train import (
+    PolicyTrainConfig,
+    cosine_with_warmup,
+    ema_decay,
+    parse_arm,
+    split_episodes,
+    train_policy,
+)
 
 TINY = dict(down_dims=(8, 16), diffusion_step_embed_dim=8, sampler="ddim", num_inference_steps=3)
 

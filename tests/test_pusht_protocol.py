@@ -2,8 +2,15 @@
 import numpy as np
 import pytest
 
-from bkediff_minimal.pusht.protocol import (ProtocolConfig, bootstrap_ci, evaluate_protocol, format_table,
-                                            paired_difference, pairwise, protocol_table)
+from bkediff_minimal.pusht.protocol import (
+    ProtocolConfig,
+    bootstrap_ci,
+    evaluate_protocol,
+    format_table,
+    paired_difference,
+    pairwise,
+    protocol_table,
+)
 
 
 def test_bootstrap_interval_covers_the_true_mean_about_95_percent_of_the_time():

@@ -9,9 +9,18 @@ from bkediff_minimal.diffusion import GaussianDenoiser, GaussianMixtureDenoiser,
 from bkediff_minimal.kernels import matern_gram, time_grid
 from bkediff_minimal.nets import ConditionalUnet1D
 from bkediff_minimal.noise import ColoredNoise, WhiteNoise
-from bkediff_minimal.residual import (continuous_eps, forward_residual, h_norm, interstep_drift,
-                                      kolmogorov_residual, ou_linear_expectation, ou_quadratic_expectation,
-                                      reverse_residual, trace_C_hessian, trace_directions)
+from bkediff_minimal.residual import (
+    continuous_eps,
+    forward_residual,
+    h_norm,
+    interstep_drift,
+    kolmogorov_residual,
+    ou_linear_expectation,
+    ou_quadratic_expectation,
+    reverse_residual,
+    trace_C_hessian,
+    trace_directions,
+)
 
 T_P, D = 6, 2
 D64 = torch.float64

@@ -45,7 +45,8 @@ def test_exponential_kernel_eigenvalues_match_transcendental_equation(length_sca
     lam = spectra.nystrom_eigenvalues(matern_gram(t, nu=0.5, length_scale=length_scale), t)
     np.testing.assert_allclose(lam[:10], exponential_kernel_eigenvalues(length_scale, 10), rtol=2e-3)
     np.testing.assert_allclose(spectra.matern_spectrum(41, 0.5, length_scale).eigenvalues,
-                               spectra.nystrom_eigenvalues(matern_gram(time_grid(41), 0.5, length_scale), time_grid(41)))
+                               spectra.nystrom_eigenvalues(matern_gram(time_grid(41), 0.5, length_scale),
+                                                           time_grid(41)))
 
 
 @pytest.mark.parametrize("nu, variance", [(0.5, 1.0), (1.5, 2.0), (2.5, 0.7), (1.2, 1.3)])

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample
 from ..experiments.artifacts import cached
 from .configs import ForecastConfig
 from .datasets import WindowSplits, starvation_events
-from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample
 from .forecasters import _tensors, forecast_noise, load_forecasters, make_splits, train_forecasters
 
 

@@ -42,6 +42,7 @@ from ..noise import ColoredNoise
 from .configs import ForecastConfig
 from .datasets import WindowSplits, simulate_splits
 
+
 # ------------------------------------------------------------------------------------------- builders
 def forecast_noise(cfg: ForecastConfig) -> ColoredNoise:
     """The forecaster's noise: Matérn-3/2 over the horizon grid t_i = i/(H-1), by default l = 0.25, sigma^2 = 2

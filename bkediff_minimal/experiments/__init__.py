@@ -1,5 +1,4 @@
 """Experiment plumbing shared by every chapter: profiles and configs, the artifact cache, progress bars."""
-from .config import PROFILES, ExperimentConfig, current_profile
 from .artifacts import (
     Checkpointer,
     cache_key,
@@ -8,6 +7,7 @@ from .artifacts import (
     save_state_dict,
     source_hash,
 )
+from .config import PROFILES, ExperimentConfig, current_profile
 from .progress import progress
 
 __all__ = [

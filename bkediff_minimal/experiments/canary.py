@@ -32,6 +32,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
 import numpy as np
 
 from ..paths import repo_root, results_root

@@ -94,7 +94,8 @@ def _time_line(profile: str, entry: dict[str, Any] | None, current: str) -> str:
         text += f"; again, from its cache, {format_duration(entry['cached_seconds'])}"
     cores = (entry.get("machine") or {}).get("cores")
     on = f"{cores} cores, " if cores is not None and cores != 2 else ""
-    line = f" {mark}{profile:5s} {text}   ({on}measured {entry.get('date', '?')[:10]}, commit {entry.get('commit', '?')})"
+    line = (f" {mark}{profile:5s} {text}   ({on}measured {entry.get('date', '?')[:10]}, "
+            f"commit {entry.get('commit', '?')})")
     load = max([*(entry.get("load_average_before") or [0])[:1], *(entry.get("load_average_after") or [0])[:1]])
     if cores and load > cores + 0.5 and entry.get("cpu_seconds") is not None:
         line += (f"\n        on a busy machine (load {load:.1f}): the kernel's CPU time was "

@@ -261,7 +261,7 @@ def _object_roots(obj: Any, seen: set, roots: set, extra: list) -> None:
 
 def _cell_filled(cell) -> bool:
     try:
-        cell.cell_contents
+        cell.cell_contents  # noqa: B018 - reading an empty cell raises ValueError
         return True
     except ValueError:
         return False

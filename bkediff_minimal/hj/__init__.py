@@ -12,8 +12,17 @@ A tiny functional core in the style of hj_reachability, one module per concept:
 * `benchmark`: the paper's composite score.
 """
 from .benchmark import WEIGHTS, composite_score
-from .dispatch import (DispatchModel, EnvelopeConfig, dispatch_grid, envelope, failure_margin,
-                       paper_text_dynamics, public_dynamics, public_envelope_closed_form, safe_fraction)
+from .dispatch import (
+    DispatchModel,
+    EnvelopeConfig,
+    dispatch_grid,
+    envelope,
+    failure_margin,
+    paper_text_dynamics,
+    public_dynamics,
+    public_envelope_closed_form,
+    safe_fraction,
+)
 from .dynamics import FiniteControlDynamics, constant_drift, integrator
 from .filter import SafetyFilter
 from .grid import Grid, uniform_grid

@@ -1,5 +1,5 @@
 """Denoising and forecasting networks: Diffusion Policy's ConditionalUnet1D and an LSTM baseline."""
-from .conditional_unet1d import ConditionalUnet1D, ConditionalResidualBlock1D, SinusoidalPosEmb, count_parameters
+from .conditional_unet1d import ConditionalResidualBlock1D, ConditionalUnet1D, SinusoidalPosEmb, count_parameters
 from .lstm import LSTMForecaster
 
 __all__ = ["ConditionalUnet1D", "ConditionalResidualBlock1D", "SinusoidalPosEmb", "count_parameters",

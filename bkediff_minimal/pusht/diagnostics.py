@@ -101,7 +101,7 @@ def residuals_at(policy, obs: np.ndarray, chunks: np.ndarray, steps: Sequence[in
                 w = noise.whiten(R)
                 out["rev_cm"][sl, j] = torch.sqrt((w ** 2).mean((-2, -1))).numpy()
                 if forward:
-                    h = lambda y, ss: posterior_mean_from_eps(eps_s, y, ss)
+                    h = lambda y, ss: posterior_mean_from_eps(eps_s, y, ss)  # noqa: B023 - used in this pass
                     F = forward_residual(h, xt[sl], s, noise, probes=kind, n_probes=n_pr, generator=gen).detach()
                     out["fwd"][sl, j] = h_norm(F).numpy()
     finally:

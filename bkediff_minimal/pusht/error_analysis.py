@@ -210,7 +210,8 @@ def switch_study(cfg: SwitchStudyConfig, weights_dir: str | Path | None = None) 
             for order, (e, l) in (("a->b", (cfg.arm_a, cfg.arm_b)), ("b->a", (cfg.arm_b, cfg.arm_a))):
                 r = evaluate(switched_factory(paths[e], paths[l], s, sp["sampler"], sp["num_inference_steps"],
                                               sp["ddim_eta"]),
-                             PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, n_workers=cfg.n_workers),
+                             PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps,
+                                             n_workers=cfg.n_workers),
                              desc=f"{e} for t >= {s}, then {l}")
                 runs.append(dict(order=order, early=e, late=l, switch_t=int(s), score=float(r["mean_score"]),
                                  success_rate=float(r["success_rate"])))

@@ -129,7 +129,8 @@ def format_table(rows: list[dict], conventions: Sequence[str]) -> str:
         cells = []
         for c in conventions:
             s, u = r[f"score_{c}"], r[f"success_{c}"]
-            cells += [f"{s['mean']:.3f} [{s['lo']:.3f}, {s['hi']:.3f}]", f"{u['mean']:.2f} [{u['lo']:.2f}, {u['hi']:.2f}]"]
+            cells += [f"{s['mean']:.3f} [{s['lo']:.3f}, {s['hi']:.3f}]",
+                      f"{u['mean']:.2f} [{u['lo']:.2f}, {u['hi']:.2f}]"]
         lines.append(f"| {r['arm']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -40,7 +40,7 @@ import numpy as np
 
 from ..experiments.artifacts import atomic_write_text, source_hash
 from ..experiments.config import ExperimentConfig
-from ..paths import artifact_root, results_root
+from ..paths import artifact_root
 
 EXPERIMENT = "pusht"
 MIXED_ALPHAS = (0.15, 0.25, 0.5, 0.75, 0.85)
@@ -174,7 +174,8 @@ def training_flops_per_sample(policy, batch: int = 16) -> float:
 
 # ---------------------------------------------------------------------------------------------- unit
 def _jdump(path: Path, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else float(o)))
+    atomic_write_text(path, json.dumps(obj, indent=1,
+                                       default=lambda o: o.tolist() if hasattr(o, "tolist") else float(o)))
 
 
 def _pad(rows: list, fill=np.nan) -> np.ndarray:

@@ -247,7 +247,8 @@ def _open_dropdowns(page) -> list[str]:
         if not ok:
             problems.append(f'dropdown does not open: "{label}"')
     for i in range(n["toggles"]):
-        el = page.evaluate_handle(f"[...{root}.querySelectorAll('.admonition.dropdown, .admonition.toggle')][{i}]").as_element()
+        el = page.evaluate_handle(
+            f"[...{root}.querySelectorAll('.admonition.dropdown, .admonition.toggle')][{i}]").as_element()
         title = el.query_selector(".admonition-title")
         label = (title.text_content() if title else "").strip()[:50] or f"toggle #{i}"
         button = el.query_selector("button.toggle-button")
