@@ -21,8 +21,9 @@ $(STAMP): requirements.txt pyproject.toml
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@touch $(STAMP)
 
+# In the book profile the chapters' claim records also go to results/claims/book/ (what a clone's report shows).
 book: $(STAMP)
-	BKEDIFF_PROFILE=$(PROFILE) $(BIN)/jupyter-book build . --all
+	BKEDIFF_RECORD_CLAIMS=book BKEDIFF_PROFILE=$(PROFILE) $(BIN)/jupyter-book build . --all
 	@echo "The book: _build/html/index.html (profile $(PROFILE))"
 
 test: lint unit notebooks strict-book browser
