@@ -25,8 +25,16 @@ import json
 from pathlib import Path
 from typing import Any, Iterable
 
-from .claims.records import (RECORDED_PROFILE, STATUSES, Claim, claim, live_dir, load_claims,  # noqa: F401
-                             recorded_dir, write_record)
+from .claims.records import (  # noqa: F401 (re-exported: the report's public names)
+    RECORDED_PROFILE,
+    STATUSES,
+    Claim,
+    claim,
+    live_dir,
+    load_claims,
+    recorded_dir,
+    write_record,
+)
 from .errors import check_choice
 from .experiments.artifacts import warn
 from .experiments.config import PROFILES, current_profile

@@ -37,7 +37,6 @@ from .dynamics import FiniteControlDynamics
 from .grid import Grid, uniform_grid
 from .solver import Solution, solve
 
-
 MAX_HORIZON = 1000.0  # time steps; the public model's envelope is empty after ~90 (q_c grows at lambda - mu_c)
 MAX_NODES = 1001  # per axis (the paper: 101)
 

@@ -25,10 +25,10 @@ from typing import ClassVar
 import numpy as np
 
 from ..conwip.line import LineConfig, simulate_line
+from ..errors import check_int, check_number, check_numbers
 from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
-from ..errors import check_int, check_number, check_numbers
-from .dispatch import MAX_HORIZON, DispatchModel, envelope, public_dynamics
+from .dispatch import MAX_HORIZON, DispatchModel, envelope
 from .filter import SafetyFilter
 
 NOMINAL = (1, 1)  # the uncontrolled policy: both gates always open (the line's own default)

@@ -79,8 +79,8 @@ def _switch_args(p: argparse.ArgumentParser) -> None:
 
 def _switch_run(args: argparse.Namespace) -> int:
     from ..paths import results_root
-    from .error_analysis import SwitchStudyConfig, record_switch_study, switch_study, switch_table
     from .cli_checks import check_policy_file
+    from .error_analysis import SwitchStudyConfig, record_switch_study, switch_study, switch_table
 
     cfg = SwitchStudyConfig.for_profile(args.profile)
     wdir = results_root() / "pusht" / "weights"
