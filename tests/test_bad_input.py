@@ -168,6 +168,8 @@ CLI_CASES = [
     ("switch-weights-missing", "pusht-switch --profile ci", {"BKEDIFF_RESULTS": "{f:results_empty}"}, 2,
      "colored-cm.pt", ()),
     ("switch-profile-bogus", "pusht-switch --profile bogus", E, 2, "--profile", ()),
+    ("protocol-profile-bogus", "pusht-protocol --profile bogus", E, 2, "--profile", ()),
+    ("protocol-env-profile-bogus", "pusht-protocol", {"BKEDIFF_PROFILE": "bogus"}, 2, "BKEDIFF_PROFILE", ()),
     # hj-envelope: horizons that never end or give NaN, grids that silently truncate
     ("hj-horizon-inf", "hj-envelope --horizon inf", E, 2, "--horizon", ()),
     ("hj-horizon-1e9", "hj-envelope --horizon 1e9", E, 2, "--horizon", ()),
@@ -186,6 +188,8 @@ CLI_CASES = [
     # report, canary, the top level
     ("report-profile-bogus", "report --profile bogus", E, 2, "--profile", ()),
     ("report-env-profile-bogus", "report", {"BKEDIFF_PROFILE": "bogus"}, 2, "BKEDIFF_PROFILE", ()),
+    ("claims-profile-bogus", "claims --profile bogus", E, 2, "--profile", ()),
+    ("claims-env-profile-bogus", "claims", {"BKEDIFF_PROFILE": "bogus"}, 2, "BKEDIFF_PROFILE", ()),
     ("canary-record-bogus", "canary --record bogus", E, 2, "--record", ()),
     ("canary-tree-without-record", "canary --tree {tmp}", E, 2, "--tree", ()),
     ("command-unknown", "no-such-command", E, 2, "no-such-command", ()),
