@@ -25,7 +25,7 @@ html:
 
 sphinx:
   # bkediff_minimal.web.sphinx_book: MathJax served from the build (offline), .ipynb downloads of every chapter.
-  extra_extensions: [bkediff_minimal.web.sphinx_book]
+  extra_extensions: [bkediff_minimal.web.sphinx_book, sphinx_proof, sphinx_exercise]
   config:
     # MathJax 3 from the pinned PyPI wheel django-static-mathjax, copied into _static/ by the extension: no CDN.
     mathjax_path: mathjax/tex-chtml.js

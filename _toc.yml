@@ -8,8 +8,11 @@ parts:
       - file: book/01_gaussian_measures
       - file: book/02_mercer_spectra
       - file: book/03_ou_modes
+      - file: book/03a_equivalence
+      - file: book/03b_score
       - file: book/04_substitutions
       - file: book/05_kolmogorov_residual
+      - file: book/05a_girsanov_bound
   - caption: PushT
     chapters:
       - file: book/10_pusht_benchmark
