@@ -112,6 +112,16 @@ def mode_kl(mean0, var0, mean1, var1) -> np.ndarray:
     return 0.5 * (r - 1 - np.log(r) + (np.asarray(mean0, float) - np.asarray(mean1, float)) ** 2 / var1)
 
 
+def mode_bhattacharyya(mean0, var0, mean1, var1) -> np.ndarray:
+    """Per-mode Bhattacharyya coefficient int sqrt(p0 p1) of two scalar Gaussians,
+    sqrt(2 s0 s1 / (s0^2 + s1^2)) exp(-(m0 - m1)^2 / (4 (s0^2 + s1^2))), s^2 the variances. For independent modes the
+    coefficient of the product is the product, and 1 - BC <= TV <= sqrt(1 - BC^2) (Le Cam): a lower bound on the TV
+    of the whole law that tends to 1 iff the laws become singular."""
+    var0, var1 = _pos("var0", var0), _pos("var1", var1)
+    d = np.asarray(mean0, float) - np.asarray(mean1, float)
+    return np.sqrt(2 * np.sqrt(var0 * var1) / (var0 + var1)) * np.exp(-d**2 / (4 * (var0 + var1)))
+
+
 def tweedie_eta_modes(y, s: float, mean, gamma, lam) -> np.ndarray:
     """The exact denoiser in modes, E[eta_k | X_s = y] = sigma_s lambda_k (y_k - e^{-s/2} m_k) / v_k(s), so that
     C grad log p_s(y) = -E[eta | X_s = y] / sigma_s (Tweedie)."""

@@ -110,6 +110,15 @@ def test_model_moments_match_a_simulation_of_the_model_sde():
     assert y.var() == pytest.approx(r["model_var_k"][0], rel=0.03)
 
 
+def test_bhattacharyya_in_modes_matches_quadrature():
+    from scipy import integrate, stats
+    m0, v0, m1, v1 = 0.3, 0.5, -0.2, 1.7
+    f = lambda x: math.sqrt(stats.norm.pdf(x, m0, math.sqrt(v0)) * stats.norm.pdf(x, m1, math.sqrt(v1)))
+    want = integrate.quad(f, -30, 30, epsabs=1e-13)[0]
+    assert float(measures.mode_bhattacharyya(m0, v0, m1, v1)) == pytest.approx(want, rel=1e-9)
+    assert float(measures.mode_bhattacharyya(0.1, 0.4, 0.1, 0.4)) == pytest.approx(1.0)
+
+
 def test_bad_input():
     with pytest.raises(ValueError):
         measures.mode_kl(0.0, -1.0, 0.0, 1.0)
