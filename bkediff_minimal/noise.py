@@ -76,12 +76,24 @@ class GaussianNoise:
         out = torch.linalg.solve_triangular(L, cols, upper=False)
         return out.reshape(x.movedim(-2, 0).shape).movedim(0, -2)
 
-    def sample(self, shape, generator: torch.Generator | None = None, device=None) -> torch.Tensor:
-        """A draw of shape (..., t_p, channels) from N(0, C (x) I)."""
+    def sample(self, shape, generator=None, device=None) -> torch.Tensor:
+        """A draw of shape (..., t_p, channels) from N(0, C (x) I).
+
+        `generator` is one `torch.Generator`, or a list of them, one per row of the leading (batch) axis: row i is
+        then drawn from generator i alone, exactly the numbers a batch of one would draw from it (so B episodes
+        sampled in one batch see the same noise as each sampled on its own).
+        """
         shape = tuple(shape)
         if len(shape) < 2 or shape[-2] != self.t_p:
             raise ValueError(f"shape must be (..., t_p={self.t_p}, channels), got {shape}")
-        xi = torch.randn(shape, generator=generator, dtype=self.dtype, device=device)
+        if isinstance(generator, (list, tuple)):
+            if len(shape) < 3 or shape[0] != len(generator):
+                raise ValueError(f"a list of {len(generator)} generators needs shape ({len(generator)}, ..., t_p, "
+                                 f"channels), got {shape}")
+            xi = torch.stack([torch.randn(shape[1:], generator=g, dtype=self.dtype, device=device)
+                              for g in generator])
+        else:
+            xi = torch.randn(shape, generator=generator, dtype=self.dtype, device=device)
         return self.color(xi)
 
     def to(self, dtype: torch.dtype) -> "GaussianNoise":

@@ -56,6 +56,24 @@ def test_seeded_reset_is_diffusion_policy_convention():
         np.testing.assert_allclose(o, o_ref, atol=1e-9)
 
 
+def test_gym_seed_convention_matches_gym_pusht_reset_seed():
+    """seed_convention='gym': the start state gym-pusht's own reset(seed) draws (gymnasium's seeded np_random)."""
+    ref = gym_pusht_env.PushTEnv(obs_type="state")
+    env = PushTEnv()
+    for seed in (0, 1, 1000, 100000, 100049):
+        o_ref, _ = ref.reset(seed=seed)
+        o, _ = env.reset(seed=seed, options={"seed_convention": "gym"})
+        np.testing.assert_allclose(o, o_ref, atol=1e-9)
+        for a in ([300.0, 200.0], [250.0, 260.0], [100.0, 400.0]):  # and the episode goes on identically
+            o_ref, r_ref, *_ = ref.step(np.array(a))
+            o, r, *_ = env.step(np.array(a))
+            np.testing.assert_allclose(o, o_ref, atol=1e-6)
+            assert abs(r - r_ref) < 1e-6
+    assert not np.allclose(sample_initial_state(7, "gym"), sample_initial_state(7, "dp"))
+    with pytest.raises(ValueError, match="seed_convention"):
+        sample_initial_state(7, "lerobot")
+
+
 def test_exact_reset_places_the_block_at_the_given_pose():
     env = PushTEnv()
     s = np.array([60.0, 60.0, 300.0, 250.0, 1.0])

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from bkediff_minimal.pusht.evaluate import (EVAL_SEED_START, PushTEvalConfig, RandomPolicy, evaluate, run_episode,
-                                            summarize)
+                                            run_episodes, summarize)
 from bkediff_minimal.pusht.dataset import DEMO_SEED_START
 
 
@@ -79,3 +79,47 @@ def test_torch_policies_use_one_thread_in_workers():
     pytest.importorskip("torch")
     res = evaluate(_TorchThreads, PushTEvalConfig(n_episodes=2, max_steps=2, n_workers=2))
     assert all(d["threads"] == 1 for ep in res["diagnostics"] for d in ep)
+
+
+def _ci_policy_factory(tmp_path):
+    from bkediff_minimal.pusht.policy import policy_factory
+    from bkediff_minimal.pusht.train import PolicyTrainConfig, train_policy
+
+    r = train_policy(PolicyTrainConfig.for_profile("ci", arm="colored-cm"), tmp_path / "p", show_progress=False,
+                     log=lambda s: None)
+    return policy_factory(r.policy_path, "ddim", 3, 1.0, return_info=True)
+
+
+def test_lockstep_batches_reproduce_one_by_one_evaluation(tmp_path):
+    """The same seeds and per-episode generators: a batch of one is bit-identical, a batch of N agrees to float
+    rounding of the batched network (actions to 1e-3 px over short rollouts, rewards to 1e-4)."""
+    import torch
+
+    torch.set_num_threads(1)
+    factory = _ci_policy_factory(tmp_path)
+    base = dict(n_episodes=5, max_steps=24, n_workers=1)
+    one = evaluate(factory, PushTEvalConfig(**base), record_states=True)
+    solo = evaluate(factory, PushTEvalConfig(**base, batch_size=1), record_states=True)
+    pol = factory()
+    batch_of_one = [run_episodes(pol, [s], max_steps=24, record_states=True)[0] for s in one["seeds"]]
+    for a, b in zip(one["actions"], [r["actions"] for r in batch_of_one]):
+        np.testing.assert_array_equal(a, b)
+    many = evaluate(factory, PushTEvalConfig(**base, batch_size=5), record_states=True)
+    two_workers = evaluate(factory, PushTEvalConfig(**{**base, "n_workers": 2}, batch_size=5), record_states=True)
+    for r in (many, two_workers):
+        np.testing.assert_array_equal(r["seeds"], one["seeds"])
+        for a, b in zip(one["actions"], r["actions"]):
+            np.testing.assert_allclose(a, b, atol=1e-3)
+        np.testing.assert_allclose(r["max_reward"], one["max_reward"], atol=1e-4)
+        assert len(r["diagnostics"][0]) == len(one["diagnostics"][0])
+    np.testing.assert_array_equal(solo["max_reward"], one["max_reward"])
+
+
+def test_lockstep_needs_a_batchable_policy():
+    from bkediff_minimal.pusht.evaluate import RandomPolicy, batchable
+
+    assert not batchable(RandomPolicy())
+    with pytest.raises(TypeError, match="batch_size"):
+        evaluate(RandomPolicy, PushTEvalConfig(n_episodes=2, max_steps=5, n_workers=1, batch_size=2))
+    with pytest.raises(ValueError, match="seed_convention"):
+        evaluate(RandomPolicy, PushTEvalConfig(n_episodes=2, max_steps=5, n_workers=1, seed_convention="x"))

@@ -48,8 +48,25 @@ ACTION_DIM = 2
 ACTION_LIMIT = 1.0e4
 
 
-def sample_initial_state(seed: int) -> np.ndarray:
-    """Diffusion Policy's start state of seed `seed` (legacy convention, see the module docstring)."""
+SEED_CONVENTIONS = ("dp", "gym")
+
+
+def sample_initial_state_gym(seed: int) -> np.ndarray:
+    """gym-pusht's own start state of ``reset(seed=seed)``: gymnasium seeds ``np_random`` as
+    ``Generator(PCG64(SeedSequence(seed)))`` and gym-pusht draws integers in [50, 450) x [50, 450) for the agent,
+    [100, 400) x [100, 400) for the block and an angle uniform in [-pi, pi) (the protocol LeRobot evaluates with)."""
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(int(seed))))
+    return np.array([rng.integers(50, 450), rng.integers(50, 450), rng.integers(100, 400), rng.integers(100, 400),
+                     rng.uniform(-np.pi, np.pi)], dtype=float)
+
+
+def sample_initial_state(seed: int, convention: str = "dp") -> np.ndarray:
+    """Start state of seed `seed`: Diffusion Policy's legacy convention (``'dp'``, see the module docstring) or
+    gym-pusht's own ``reset(seed)`` (``'gym'``, `sample_initial_state_gym`)."""
+    if convention == "gym":
+        return sample_initial_state_gym(seed)
+    if convention != "dp":
+        raise ValueError(f"seed_convention={convention!r}; expected one of {SEED_CONVENTIONS}")
     rs = np.random.RandomState(seed=seed)
     return np.array([
         rs.randint(50, 450), rs.randint(50, 450),
@@ -163,13 +180,14 @@ class PushTEnv:
 
     # ---------------------------------------------------------------- gym API
     def reset(self, seed: int | None = None, options: dict | None = None):
-        """Start an episode: Diffusion Policy's seeded start state, or ``options["reset_to_state"]``."""
+        """Start an episode: the seeded start state (Diffusion Policy's convention, or gym-pusht's own with
+        ``options["seed_convention"] = "gym"``), or ``options["reset_to_state"]``."""
         options = options or {}
         state = options.get("reset_to_state")
         if state is None:
             if seed is None:
                 seed = int(np.random.randint(0, 2**31 - 1))
-            state = sample_initial_state(int(seed))
+            state = sample_initial_state(int(seed), options.get("seed_convention", "dp"))
         else:
             state = np.asarray(state, dtype=float)
             if state.shape != (5,) or not np.all(np.isfinite(state)):

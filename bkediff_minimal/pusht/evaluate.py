@@ -15,8 +15,15 @@ observation; the first `action_horizon` actions of each chunk are executed; an e
 * episode lengths, per-step rewards and, optionally, states.
 
 Evaluation seeds are Diffusion Policy's test seeds, ``100000 + i`` (``EVAL_SEED_START``), drawn with its legacy
-``np.random.RandomState`` start-state sampler (`env.sample_initial_state`). Demonstrations use other seeds
-(`dataset.DEMO_SEED_START`).
+``np.random.RandomState`` start-state sampler (`env.sample_initial_state`); ``seed_convention='gym'`` draws the
+start state of the same seed numbers as gym-pusht's own ``reset(seed)`` does instead (another, independent set of
+start states). Demonstrations use other seeds (`dataset.DEMO_SEED_START`).
+
+Batched evaluation (``batch_size > 1``, for policies with a list-of-seeds ``reset``, such as `DiffusionPolicy`):
+the episodes of a worker are stepped in lockstep, one policy call per chunk for all of them (one batched reverse
+chain), finished episodes masked out. Each episode draws its noise from its own generator, seeded as when it runs
+alone, so batched and one-by-one evaluation agree up to floating-point rounding in the batched network (the same
+rollouts to ~1e-6 in the actions; rollouts that pass near a contact can then part).
 """
 from __future__ import annotations
 
@@ -34,7 +41,7 @@ import numpy as np
 from ..errors import UserError, check_int
 from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
-from .env import PushTEnv
+from .env import SEED_CONVENTIONS, PushTEnv
 
 EVAL_SEED_START = 100_000
 
@@ -49,6 +56,8 @@ class PushTEvalConfig(ExperimentConfig):
     action_horizon: int = 8
     seed_start: int = EVAL_SEED_START
     n_workers: int = 2
+    seed_convention: str = "dp"  # 'dp' (Diffusion Policy's legacy reset) or 'gym' (gym-pusht's reset(seed))
+    batch_size: int = 1  # episodes stepped in lockstep per worker (1: one by one)
     SIZES: ClassVar[dict] = {
         "ci": dict(n_episodes=2, max_steps=40),
         "book": {},
@@ -62,9 +71,11 @@ class PushTEvalConfig(ExperimentConfig):
 def _validate(cfg: PushTEvalConfig) -> None:
     checks = [("n_episodes", cfg.n_episodes, 1, 100_000), ("max_steps", cfg.max_steps, 1, 100_000),
               ("obs_horizon", cfg.obs_horizon, 1, 1000), ("action_horizon", cfg.action_horizon, 1, 1000),
-              ("n_workers", cfg.n_workers, 1, 64)]
+              ("n_workers", cfg.n_workers, 1, 64), ("batch_size", cfg.batch_size, 1, 100_000)]
     for name, v, lo, hi in checks:
         check_int(name, v, lo, hi)
+    if cfg.seed_convention not in SEED_CONVENTIONS:
+        raise ValueError(f"seed_convention={cfg.seed_convention!r}; expected one of {SEED_CONVENTIONS}")
 
 
 def _reset_policy(policy, seed: int) -> None:
@@ -82,13 +93,13 @@ def _reset_policy(policy, seed: int) -> None:
 
 
 def run_episode(policy, seed: int | None = None, state=None, max_steps: int = 300, obs_horizon: int = 2,
-                action_horizon: int = 8, record_states: bool = False) -> dict[str, Any]:
-    """One episode of `policy` from Diffusion Policy's start state of `seed` (or from `state`, exact pose)."""
+                action_horizon: int = 8, record_states: bool = False, seed_convention: str = "dp") -> dict[str, Any]:
+    """One episode of `policy` from the start state of `seed` (`seed_convention`) or from `state` (exact pose)."""
     env = PushTEnv()
     if state is not None:
         obs, _ = env.reset(options={"reset_to_state": state, "exact": True})
     else:
-        obs, _ = env.reset(seed=seed)
+        obs, _ = env.reset(seed=seed, options={"seed_convention": seed_convention})
     _reset_policy(policy, -1 if seed is None else int(seed))
     history = [obs] * obs_horizon
     rewards, coverage, states, actions, diags = [], [], [obs], [], []
@@ -160,6 +171,72 @@ def _worker_episode(args):
     return run_episode(_WORKER_POLICY, seed=seed, **kwargs)
 
 
+def _worker_batch(args):
+    if _WORKER_ERROR is not None:
+        raise _WORKER_ERROR
+    seeds, kwargs = args
+    return run_episodes(_WORKER_POLICY, seeds, **kwargs)
+
+
+def batchable(policy) -> bool:
+    """Can `policy` run a lockstep batch (its ``reset`` takes a list of seeds and it has ``select``)?"""
+    return callable(getattr(policy, "reset", None)) and callable(getattr(policy, "select", None))
+
+
+def run_episodes(policy, seeds: Sequence[int], max_steps: int = 300, obs_horizon: int = 2, action_horizon: int = 8,
+                 record_states: bool = False, seed_convention: str = "dp") -> list[dict[str, Any]]:
+    """Episodes of `seeds` stepped in lockstep: one policy call per chunk for every running episode.
+
+    Returns one dict per seed, as `run_episode` does. `policy` must be `batchable`.
+    """
+    seeds = [int(s) for s in seeds]
+    n = len(seeds)
+    envs = [PushTEnv() for _ in seeds]
+    obs0 = [env.reset(seed=s, options={"seed_convention": seed_convention})[0] for env, s in zip(envs, seeds)]
+    policy.reset(seed=seeds)
+    hist = [[o] * obs_horizon for o in obs0]
+    rec = [dict(rewards=[], coverage=[], states=[o], actions=[], diags=[], success_step=-1, t=0) for o in obs0]
+    running = list(range(n))
+    while running:
+        out = policy(np.stack([np.stack(hist[i][-obs_horizon:]) for i in running]))
+        chunks, info = out if isinstance(out, tuple) else (out, None)
+        chunks = np.asarray(chunks, dtype=float).reshape(len(running), -1, 2)
+        if chunks.shape[1] == 0:
+            raise ValueError("policy returned an empty action chunk; expected shape (B, k, 2) with k >= 1")
+        for j, i in enumerate(running):
+            r = rec[i]
+            if info is not None:
+                r["diags"].append({k: np.asarray(v)[j].tolist() for k, v in info.items()})
+            for a in chunks[j, :action_horizon]:
+                obs, rew, term, _, inf = envs[i].step(a)
+                r["t"] += 1
+                hist[i].append(obs)
+                r["rewards"].append(rew)
+                r["coverage"].append(inf["coverage"])
+                r["actions"].append(a)
+                if record_states:
+                    r["states"].append(obs)
+                if term:
+                    r["success_step"] = r["t"]
+                    break
+                if r["t"] >= max_steps:
+                    break
+            hist[i] = hist[i][-obs_horizon:]
+        keep = [j for j, i in enumerate(running) if rec[i]["t"] < max_steps and rec[i]["success_step"] < 0]
+        policy.select(keep)
+        running = [running[j] for j in keep]
+    results = []
+    for s, r in zip(seeds, rec):
+        res = dict(seed=s, rewards=np.array(r["rewards"]), coverage=np.array(r["coverage"]),
+                   max_reward=float(np.max(r["rewards"])), success=r["success_step"] > 0,
+                   success_step=r["success_step"], length=r["t"], diagnostics=r["diags"])
+        if record_states:
+            res["states"] = np.array(r["states"])
+            res["actions"] = np.array(r["actions"])
+        results.append(res)
+    return results
+
+
 def _check_seeds(seeds) -> None:
     if len(seeds) == 0:
         raise UserError("no seeds to evaluate", "seeds", list(seeds), "at least one seed")
@@ -211,10 +288,12 @@ def evaluate(policy_factory: Callable[[], Any], cfg: PushTEvalConfig | None = No
     seeds = list(cfg.seeds() if seeds is None else seeds)
     _check_seeds(seeds)
     kwargs = dict(max_steps=cfg.max_steps, obs_horizon=cfg.obs_horizon, action_horizon=cfg.action_horizon,
-                  record_states=record_states)
+                  record_states=record_states, seed_convention=cfg.seed_convention)
     t0 = time.perf_counter()
     jobs = [(s, kwargs) for s in seeds]
     n_workers = min(cfg.n_workers, len(seeds))
+    if cfg.batch_size > 1:
+        return _evaluate_batched(policy_factory, cfg, seeds, kwargs, n_workers, record_states, desc, t0)
     if n_workers <= 1:
         policy = policy_factory()
         with _one_thread_here():  # as in a worker: the score must not depend on the worker count
@@ -224,6 +303,27 @@ def evaluate(policy_factory: Callable[[], Any], cfg: PushTEvalConfig | None = No
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
         with ctx.Pool(n_workers, initializer=_worker_init, initargs=(policy_factory,)) as pool:
             results = list(progress(pool.imap(_worker_episode, jobs), total=len(jobs), desc=desc))
+    wall = time.perf_counter() - t0
+    return summarize(results, cfg.max_steps, wall_s=wall, n_workers=n_workers, record_states=record_states)
+
+
+def _evaluate_batched(policy_factory, cfg, seeds, kwargs, n_workers, record_states, desc, t0) -> dict[str, Any]:
+    """`evaluate` with lockstep batches of at most `cfg.batch_size` episodes, split over `n_workers` processes."""
+    per = -(-len(seeds) // n_workers)  # each worker one share of the seeds, in batches of at most batch_size
+    groups = [seeds[i:i + min(per, cfg.batch_size)] for i in range(0, len(seeds), min(per, cfg.batch_size))]
+    if n_workers <= 1:
+        _one_torch_thread()
+        policy = policy_factory()
+        if not batchable(policy):
+            raise TypeError(f"batch_size={cfg.batch_size} needs a policy whose reset takes a list of seeds "
+                            f"(got {type(policy).__name__}); use batch_size=1")
+        results = [r for g in progress(groups, desc=desc) for r in run_episodes(policy, g, **kwargs)]
+    else:
+        _check_factory(policy_factory)
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        with ctx.Pool(n_workers, initializer=_worker_init, initargs=(policy_factory,)) as pool:
+            results = [r for rs in progress(pool.imap(_worker_batch, [(g, kwargs) for g in groups]),
+                                            total=len(groups), desc=desc) for r in rs]
     wall = time.perf_counter() - t0
     return summarize(results, cfg.max_steps, wall_s=wall, n_workers=n_workers, record_states=record_states)
 

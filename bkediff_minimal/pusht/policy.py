@@ -30,7 +30,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -388,13 +388,36 @@ class DiffusionPolicy(nn.Module):
         reproducible whichever worker runs an episode.
         """
         _, single = self._obs_batch(obs_history)
-        gen = self._generator if generator is None else generator
+        gen = self._generator_for(obs_history) if generator is None else generator
         a = self.sample(obs_history, generator=gen, **kwargs)["action"]
         return a[0] if single else a
 
-    def reset(self, seed: int | None = None) -> None:
-        """Start of an episode (called by the evaluator): reseed the sampling generator with `seed`."""
-        self._generator = None if seed is None else torch.Generator().manual_seed(int(seed) % (2**63))
+    def reset(self, seed: int | Sequence[int] | None = None) -> None:
+        """Start of an episode (called by the evaluator): reseed the sampling generator with `seed`.
+
+        A list of seeds starts a batch of episodes stepped in lockstep (`pusht.evaluate.run_episodes`): each row of
+        the observation batch then draws its noise from its own generator, seeded as a lone episode would be.
+        """
+        if seed is None:
+            self._generator = None
+        elif isinstance(seed, (list, tuple, np.ndarray)):
+            self._generator = [torch.Generator().manual_seed(int(s) % (2**63)) for s in seed]
+        else:
+            self._generator = torch.Generator().manual_seed(int(seed) % (2**63))
+
+    def select(self, rows: Sequence[int]) -> None:
+        """Keep the per-episode generators of `rows` only (episodes of a lockstep batch that are still running)."""
+        if isinstance(self._generator, list):
+            self._generator = [self._generator[i] for i in rows]
+
+    def _generator_for(self, obs_history):
+        gen = self._generator
+        if isinstance(gen, list):
+            obs, single = self._obs_batch(obs_history)
+            if single or obs.shape[0] != len(gen):
+                raise ValueError(f"the policy was reset for a batch of {len(gen)} episodes, got observations of "
+                                 f"shape {tuple(obs.shape)}")
+        return gen
 
     def forward(self, obs_history, generator: torch.Generator | None = None, **kwargs):
         """``policy(obs_history)``: `predict_action` (a policy callable for the evaluator).
@@ -405,7 +428,7 @@ class DiffusionPolicy(nn.Module):
         if not self.return_info:
             return self.predict_action(obs_history, generator=generator, **kwargs)
         _, single = self._obs_batch(obs_history)
-        gen = self._generator if generator is None else generator
+        gen = self._generator_for(obs_history) if generator is None else generator
         out = self.sample(obs_history, generator=gen, return_chain=True, **kwargs)
         drift = out["drift"].mean(0)
         info = {"drift_mean": float(drift[0]) if single else drift}

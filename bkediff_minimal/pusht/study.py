@@ -99,10 +99,11 @@ class PushTStudyConfig(ExperimentConfig):
     residual_steps: tuple = (10, 50)
     residual_probes: int = 4
     residual_seed: int = 0
+    eval_batch_size: int = 1  # episodes stepped in lockstep (1: one by one, as the recorded study ran)
     SIZES: ClassVar[dict] = {
         "ci": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="ci", n_episodes=2, max_steps=24,
                    score_steps=16, samplers=("ddim3-eta1", "ddim3"), residual_steps=(10,), residual_probes=1),
-        "book": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="book"),
+        "book": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="book", eval_batch_size=50),
         "full": {},
         "paper": dict(plan=PAPER_PLAN, train_profile="paper", samplers=("ddpm100", "ddim10")),
     }
@@ -237,7 +238,8 @@ def _eval_stage(cfg: PushTStudyConfig, work: Path, sampler: str) -> dict:
     sp = parse_sampler(sampler)
     factory = policy_factory(work / "policy.pt", sp["sampler"], sp["num_inference_steps"], sp["ddim_eta"],
                              return_info=True)
-    ecfg = PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, n_workers=1)
+    ecfg = PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, n_workers=1,
+                           batch_size=cfg.eval_batch_size)
     ev = evaluate(factory, ecfg, record_states=True, desc=f"eval {work.name} {sampler}")
     m = episode_metrics(ev, cfg.score_steps)
     drift = _pad([[d.get("drift_mean", np.nan) for d in calls] for calls in ev["diagnostics"]])

@@ -549,11 +549,30 @@ def action_jerk(actions: np.ndarray, lengths) -> np.ndarray:
     return out
 
 
-def live_study(cfg: PushTStudyConfig, show_progress: bool = False) -> dict:
-    """The study of `cfg`'s plan run live through the artifact cache (`study.run_unit_cached`), as a `collect`-like
-    dict: what a chapter trains in its own build (cached after the first)."""
+def _live_unit(args) -> str:
+    import torch
+
+    torch.set_num_threads(1)
+    cfg, arm, seed = args
     from .study import run_unit_cached
 
+    return run_unit_cached(cfg, arm, seed, show_progress=False)["name"]
+
+
+def live_study(cfg: PushTStudyConfig, show_progress: bool = False, jobs: int = 1) -> dict:
+    """The study of `cfg`'s plan run live through the artifact cache (`study.run_unit_cached`), as a `collect`-like
+    dict: what a chapter trains in its own build (cached after the first). With ``jobs > 1`` the units train side
+    by side in that many processes of one torch thread each (on 2 cores, two policies on one thread each beat one
+    policy on two threads: `benchmarks/pusht_train_layout.py`)."""
+    import multiprocessing as mp
+
+    from .study import run_unit_cached
+
+    todo = [parse_unit(u) for u in cfg.plan]
+    if jobs > 1 and len(todo) > 1:
+        ctx = mp.get_context("spawn")  # a fresh interpreter per unit: no inherited torch thread pool
+        with ctx.Pool(min(jobs, len(todo))) as pool:
+            pool.map(_live_unit, [(cfg, a, s) for a, s in todo])
     units = []
     for unit in cfg.plan:
         arm, seed = parse_unit(unit)
