@@ -289,8 +289,14 @@ def _worst(a: dict, b: dict) -> str:
     return f"largest difference {worst:.3g} in {where!r}"
 
 
-def check_all(run: bool = True) -> list[dict]:
-    return [check(n, run=run) for n in RECORDED]
+def check_all(run: bool = True, jobs: int | None = None) -> list[dict]:
+    """`check` of every recorded experiment; the canaries (one process each, one thread) run `jobs` at a time
+    (default: the machine's cores)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    jobs = max(1, min(len(RECORDED), jobs or os.cpu_count() or 1))
+    with ThreadPoolExecutor(jobs) as pool:
+        return list(pool.map(lambda n: check(n, run=run), RECORDED))
 
 
 def main(argv: list[str] | None = None) -> int:
