@@ -3,6 +3,12 @@
 format: jb-book
 root: book/00_intro
 parts:
+  - caption: The course
+    chapters:
+      - file: book/course_plan
+      - file: book/prerequisites
+      - file: book/notation
+      - file: book/glossary
   - caption: Theory
     chapters:
       - file: book/01_gaussian_measures
@@ -13,18 +19,21 @@ parts:
       - file: book/04_substitutions
       - file: book/05_kolmogorov_residual
       - file: book/05a_girsanov_bound
+      - file: book/09_problems_theory
   - caption: PushT
     chapters:
       - file: book/10_pusht_benchmark
       - file: book/11_pusht_training
       - file: book/12_pusht_residual
       - file: book/13_pusht_cm_failure
+      - file: book/19_problems_pusht
   - caption: Manufacturing
     chapters:
       - file: book/20_conwip_line
       - file: book/21_wip_forecasting
       - file: book/22_bottleneck_detection
       - file: book/23_hj_dispatch
+      - file: book/29_problems_manufacturing
   - caption: Reproduction
     chapters:
       - file: book/90_report

@@ -210,7 +210,9 @@ def test_first_code_cell_is_the_short_profile_header(chapter):
     from bkediff_minimal.experiments.chapter import read_chapter
 
     nb = read_chapter(chapter)
-    first = next(c for c in nb.cells if c.cell_type == "code")
+    first = next((c for c in nb.cells if c.cell_type == "code"), None)
+    if first is None:
+        pytest.skip("a page without code (notation, glossary, ...)")
     assert f'chapter_setup("{chapter}", profile=None)' in first.source
     assert len(first.source.splitlines()) < 15
     assert not set(first.metadata.get("tags", [])) & {"remove-cell", "remove-input", "hide-input", "hide-cell"}
