@@ -19,6 +19,7 @@ parts:
       - file: book/04_substitutions
       - file: book/05_kolmogorov_residual
       - file: book/05a_girsanov_bound
+      - file: book/06_resolution
       - file: book/09_problems_theory
   - caption: PushT
     chapters:

@@ -46,7 +46,7 @@ CHAPTER_OF = {
     **{c: "02_mercer_spectra" for c in ("T1", "T3", "T4", "T5", "P14", "M1")},
     "T2": "03_ou_modes",
     "T6": "01_gaussian_measures",
-    "T7": "04_substitutions",
+    "T7": "06_resolution",
     "T8": "05_kolmogorov_residual",
     **{f"P{i}": "11_pusht_training" for i in (1, 8, 9, 10, 11, 13, 15)},
     **{f"P{i}": "12_pusht_residual" for i in (2, 3, 4, 5, 6, 7, 12, 16)},

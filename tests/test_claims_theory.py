@@ -79,15 +79,6 @@ def test_t6_thresholds(white, colored_cm, colored_h1, status):
     assert claims.decide("T6", exponents=expo, sizes=[17, 129], eps=0.1).status == status
 
 
-@pytest.mark.parametrize("ratio, grows", [(1.19, True), (1.21, False)])
-def test_t7_is_ill_defined_by_construction_and_reports_the_measurement(ratio, grows):
-    d = claims.decide("T7", t_p=[4, 32], excess=[1e-3, ratio * 1e-3], tv_pert=[0.1, 0.151],
-                      tv_exact=[0.02, 0.07], irreducible=[0.5, 0.5], tv_prior=[0.3, 0.3])
-    assert d.status == "ill-defined in the paper" and d.by_construction
-    assert d.value["constant_excess"] is grows and d.value["tv_grows"] is True
-    assert ("so resolution-independent constants are not supported" in d.note) is grows
-
-
 @pytest.mark.parametrize("zero, pert, status", [(0.99e-6, 1.01e-3, "reproduced"), (1.01e-6, 1.0, "not reproduced"),
                                                 (0.0, 0.99e-3, "not reproduced")])
 def test_t8_thresholds(zero, pert, status):

@@ -23,8 +23,8 @@ T4_REL_TOL = 1e-6
 T5_FLAT_TOL, T5_SMALL_SHARE = 1e-9, 0.25
 # T6: growth exponents (in t_p, over the finest grids) of a norm that diverges / stays bounded
 T6_DIVERGES, T6_BOUNDED = 0.5, 0.2
-# T7: what "constant" and "grows" mean for the measured excess loss and TV across resolutions
-T7_CONSTANT_RATIO, T7_GROWTH_RATIO = 1.2, 1.5
+# T7: a quantity grows with the resolution when it rises from the coarsest to the finest grid by more than
+# stats.K_SE standard errors (`stats.above`)
 # T8: the residual of a true solution vanishes (float64) and that of a perturbed one does not
 T8_ZERO, T8_PERTURBED = 1e-6, 1e-3
 # P14 and M1: the paper's values and the half-unit of their last digit (a value matches if it rounds to it)
@@ -145,29 +145,38 @@ def t6(*, exponents: dict, sizes, eps: float) -> Decision:
 
 
 @rule("T7")
-def t7(*, t_p, excess, tv_pert, tv_exact, irreducible, **more) -> Decision:
-    """Theorem 1 as written cannot be checked (ill-defined by construction); the measurement reports whether the
-    excess CM loss stays constant across resolutions while the TV distance grows (resolution dependence)."""
-    const = max(excess) / min(excess) < T7_CONSTANT_RATIO
-    grows = tv_pert[-1] > T7_GROWTH_RATIO * tv_pert[0]
-    floor = min(irreducible) > 0
-    found = ("TV/sqrt(excess loss) grows with the resolution, so resolution-independent constants are not supported "
-             "for the discrete sampler" if const and grows else
-             "on these grids TV/sqrt(excess loss) does not grow clearly with the resolution")
-    note = ("The bound uses the CM loss itself, whose minimum is "
-            + ("positive" if floor else "zero here") + ", overloads T (horizon and diffusion time) and ignores the "
-            f"sampler's time discretization; measured on Gaussian data, {found}.")
-    measured = (f"Gaussian data on t_p = {t_p[0]}..{t_p[-1]}: excess CM loss of a 1.05x denoiser "
-                f"{'constant' if const else 'varies'} ({excess[0]:.2e}..{excess[-1]:.2e}) while TV to data "
-                f"{'grows' if grows else 'goes'} {tv_pert[0]:.3f} -> {tv_pert[-1]:.3f}; exact denoiser (DDPM-100) TV "
-                f"{tv_exact[0]:.3f} -> {tv_exact[-1]:.3f}; min CM loss {min(irreducible):.3f}")
-    value = {"t_p": list(t_p), "excess": list(map(float, excess)), "tv_pert": list(map(float, tv_pert)),
-             "tv_exact": list(map(float, tv_exact)), "irreducible": list(map(float, irreducible)),
-             **{k: [float(x) for x in v] for k, v in more.items()}, "constant_excess": const, "tv_grows": grows}
-    return Decision("T7", measured, value, "ill-defined in the paper", note,
-                    by_construction="Theorem 1's constants C1, C2 are not given and L_CM has a positive minimum, so "
-                                    "the inequality has no measurable form; the numbers only test its claimed "
-                                    "resolution independence.")
+def t7(*, t_p, tv_exact, tv_exact_se, kl_exact, tv_model, tv_model_se, excess_model, exp_neg_half_T: float,
+       arm: str = "colored+CM", train_tp: int = 16) -> Decision:
+    """Theorem 1, TV <= C1 sqrt(L_CM) + C2 e^{-T/2} with C1, C2 independent of the resolution, read with the excess
+    CM loss (the loss itself has a positive minimum), T the diffusion time and the DDPM sampler, on Gaussian data
+    sampled at the resolutions `t_p` (chapter 06). (i) The exact denoiser has zero excess loss, so its TV must not
+    grow with t_p (one C2 = TV e^{T/2} for all grids); (ii) for the arm trained at `train_tp`, the TV above the exact
+    denoiser's per sqrt(excess loss) is the C1 each grid needs, and must not grow either. Reproduced if neither grows
+    by more than 2 s.e. from the coarsest to the finest grid, partly if one does, not reproduced if both do."""
+    from .stats import above
+
+    tv_e, se_e, tv_m, se_m = (np.asarray(v, float) for v in (tv_exact, tv_exact_se, tv_model, tv_model_se))
+    root = np.sqrt(np.asarray(excess_model, float))
+    c1, c1_se = np.clip(tv_m - tv_e, 0, None) / root, np.hypot(se_m, se_e) / root
+    grow_exact = above(tv_e[-1] - tv_e[0], math.hypot(se_e[-1], se_e[0]))
+    grow_c1 = above(c1[-1] - c1[0], math.hypot(c1_se[-1], c1_se[0]))
+    status = ("not reproduced" if grow_exact and grow_c1 else "partly" if grow_exact or grow_c1 else "reproduced")
+    c2 = tv_e / exp_neg_half_T
+    measured = (f"DDPM-100 on t_p = {t_p[0]}..{t_p[-1]}: exact denoiser TV {tv_e[0]:.3f} -> {tv_e[-1]:.3f} (KL "
+                f"{kl_exact[0]:.3g} -> {kl_exact[-1]:.3g}); {arm} FNO trained at t_p = {train_tp}: TV {tv_m[0]:.3f} -> "
+                f"{tv_m[-1]:.3f}, C1 = (TV - TV_exact)/sqrt(excess) {c1[0]:.2f} -> {c1[-1]:.2f}")
+    note = ("Theorem 1 overloads T (the horizon of H = L^2([0, T]) and the diffusion time) and leaves C1, C2 and the "
+            f"sampler unspecified; read here with T the diffusion time (e^{{-T/2}} = {exp_neg_half_T:.1e}), the excess "
+            "CM loss and the DDPM sampler. "
+            + (f"With zero excess loss the TV grows with the resolution (C2 would grow from {c2[0]:.0f} to "
+               f"{c2[-1]:.0f}); " if grow_exact else "With zero excess loss the TV does not grow beyond 2 s.e.; ")
+            + ("the learned part of the TV per sqrt(excess loss) grows as well." if grow_c1 else
+               "the learned part of the TV per sqrt(excess loss) does not grow beyond 2 s.e."))
+    value = {"t_p": [int(n) for n in t_p], "tv_exact": tv_e.tolist(), "tv_exact_se": se_e.tolist(),
+             "kl_exact": [float(v) for v in kl_exact], "tv_model": tv_m.tolist(), "tv_model_se": se_m.tolist(),
+             "excess_model": [float(v) for v in excess_model], "c1": c1.tolist(), "c1_se": c1_se.tolist(),
+             "c2": c2.tolist(), "exact_grows": grow_exact, "c1_grows": grow_c1, "arm": arm, "train_tp": train_tp}
+    return Decision("T7", measured, value, status, note)
 
 
 @rule("T8")
