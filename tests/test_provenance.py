@@ -42,9 +42,10 @@ def _edit(path: Path, old: str, new: str) -> None:
 
 def _run_in(tree: Path, code: str, timeout: float = 300) -> str:
     env = dict(os.environ, PYTHONPATH=str(tree), BKEDIFF_RESULTS=str(tree / "results"), BKEDIFF_PROGRESS="0",
-               BKEDIFF_ARTIFACTS=str(tree / "_artifacts"))
-    r = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env, cwd=tree, capture_output=True,
-                       text=True, timeout=timeout)
+               BKEDIFF_ARTIFACTS=str(tree / "_artifacts"), OMP_NUM_THREADS="1")
+    code = "import torch\ntorch.set_num_threads(1)\n" + textwrap.dedent(code)  # small tensors: one thread
+    r = subprocess.run([sys.executable, "-c", code], env=env, cwd=tree, capture_output=True, text=True,
+                       timeout=timeout)
     assert r.returncode == 0, r.stderr[-2000:]
     return r.stdout
 
