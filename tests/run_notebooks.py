@@ -12,25 +12,14 @@ import sys
 import tempfile
 from pathlib import Path
 
-import yaml
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def toc_chapters() -> list[Path]:
     """Chapter files of `_toc.yml`, in book order."""
-    toc = yaml.safe_load((ROOT / "_toc.yml").read_text())
-    files = [toc["root"]]
+    from bkediff_minimal.experiments.chapter import book_chapters, chapter_path
 
-    def walk(node):
-        for key in ("chapters", "sections", "parts"):
-            for item in node.get(key, []) or []:
-                if "file" in item:
-                    files.append(item["file"])
-                walk(item)
-
-    walk(toc)
-    return [ROOT / (f if f.endswith(".md") else f + ".md") for f in files]
+    return [chapter_path(stem) for stem in book_chapters()]
 
 
 def main(argv: list[str]) -> int:

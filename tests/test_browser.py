@@ -14,7 +14,6 @@ import os
 from pathlib import Path
 
 import pytest
-import yaml
 
 from bkediff_minimal.web import browser_check
 
@@ -25,18 +24,9 @@ pytestmark = pytest.mark.skipif(_why is not None, reason=f"browser test skipped:
 
 def _chapter_pages() -> list[str]:
     """The html pages of the chapters of _toc.yml, in book order (the root chapter first)."""
-    toc = yaml.safe_load((ROOT / "_toc.yml").read_text())
-    files = [toc["root"]]
+    from bkediff_minimal.experiments.chapter import book_chapters
 
-    def walk(node):
-        for key in ("chapters", "sections", "parts"):
-            for item in node.get(key, []) or []:
-                if "file" in item:
-                    files.append(item["file"])
-                walk(item)
-
-    walk(toc)
-    return [f.removesuffix(".md") + ".html" for f in files]
+    return [f"book/{stem}.html" for stem in book_chapters()]
 
 
 def test_built_site():
