@@ -2,8 +2,8 @@
 
 A code cell counts as visible unless its tags fold or remove its source (hide-input, hide-cell, remove-input,
 remove-cell); the denominator is every non-blank line of the chapter's cells, Markdown and code, without the
-front matter. Prints a table of every chapter of ``_toc.yml`` (or of the chapter files given) and the theory
-chapters' total:
+front matter. Prints a table of every chapter of ``_toc.yml`` (or of the chapter files given) and the total of the
+Theory part (without its problem set):
 
     .venv/bin/python benchmarks/visible_code_share.py [book/01_gaussian_measures.md ...]
 """
@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import jupytext
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -37,16 +38,23 @@ def share(path: Path) -> dict:
     return out
 
 
+def theory_stems() -> list[str]:
+    """Stems of the chapters of the Theory part of `_toc.yml`."""
+    toc = yaml.safe_load((ROOT / "_toc.yml").read_text())
+    part = next((p for p in toc.get("parts", []) if p.get("caption") == "Theory"), {"chapters": []})
+    return [Path(c["file"]).stem for c in part["chapters"]]
+
+
 def main(argv: list[str]) -> int:
     chapters = [Path(a).resolve() for a in argv] if argv else toc_chapters()
     rows = {c.stem: share(c) for c in chapters}
     print(f"{'chapter':28s} {'lines':>6s} {'visible code':>13s} {'folded code':>12s} {'share':>6s}")
     for stem, r in rows.items():
         print(f"{stem:28s} {r['total']:6d} {r['visible_code']:13d} {r['folded_code']:12d} {r['share']:6.0%}")
-    theory = [r for stem, r in rows.items() if stem[:2] in {"01", "02", "03", "04", "05"}]
+    theory = [rows[s] for s in theory_stems() if s in rows and not s.startswith("09")]
     if theory:
         vis, tot = sum(r["visible_code"] for r in theory), sum(r["total"] for r in theory)
-        print(f"{'theory chapters (01-05*)':28s} {tot:6d} {vis:13d} {'':12s} {vis / tot:6.0%}")
+        print(f"{'Theory part (no problem set)':28s} {tot:6d} {vis:13d} {'':12s} {vis / tot:6.0%}")
     return 0
 
 
