@@ -103,6 +103,8 @@ def _records(profile: str) -> dict[str, dict]:
 
     def read(folder: Path, kind: str, **mark) -> None:
         for f in sorted(folder.glob("*.json")):
+            if f.name == "provenance.json":  # the recorded run's provenance, beside its records
+                continue
             rec = _read_record(f)
             if rec is not None:
                 rec.update(mark, _path=str(f))
@@ -118,24 +120,48 @@ def _records(profile: str) -> dict[str, dict]:
     return out
 
 
+_MODULE_HASHES: dict = {}  # (module, file mtime, size) -> meaning hash: a report checks many records, one hash each
+
+
+def _rehash(fp: dict) -> dict:
+    """`SourceTree.rehash`, with each module's meaning hash computed once per version of its file."""
+    tree = current_tree()
+    mods = {}
+    for m in fp.get("modules", {}):
+        f = tree.module_file(m)
+        if f is None:
+            mods[m] = "gone"
+            continue
+        st = f.stat()
+        key = (m, st.st_mtime_ns, st.st_size)
+        if key not in _MODULE_HASHES:
+            _MODULE_HASHES[key] = tree.module_hash(m)
+        mods[m] = _MODULE_HASHES[key]
+    data = {d: tree.file_hash(tree.root / d) if (tree.root / d).is_file() else "gone" for d in fp.get("data", {})}
+    return {"modules": mods, "data": data}
+
+
 def _changed(fp: dict | None) -> list[str]:
-    return changed_modules(fp, current_tree().rehash(fp)) if fp else []
+    return changed_modules(fp, _rehash(fp)) if fp else []
 
 
 def _names(changed: list[str]) -> str:
     return ", ".join(changed[:3]) + (" ..." if len(changed) > 3 else "")
 
 
-def standing(rec: dict) -> str:
+def standing(rec: dict, experiments: dict | None = None) -> str:
     """The record's standing against today's code: 'current', 'verified (...)' (a recorded experiment whose
     canary reproduces), or 'stale: ...' naming what changed (modules of its fingerprint, the claim's rule, or
-    the experiment's failing canary stage)."""
+    the experiment's failing canary stage). `experiments` memoizes the experiments' standing across records."""
     if rec.get("_recorded") and rec.get("experiment"):
         from .experiments.canary import RECORDED
         from .experiments.recorded import status
 
         if rec["experiment"] in RECORDED:
-            st = status(rec["experiment"])
+            memo = {} if experiments is None else experiments
+            if rec["experiment"] not in memo:
+                memo[rec["experiment"]] = status(rec["experiment"])
+            st = memo[rec["experiment"]]
             if st["status"] not in ("current", "verified", "verified (within 1e-5)"):
                 return f"stale: {st['detail']}" if st["status"] == "stale" else f"stale: {st['status']}: {st['detail']}"
             rule = _changed(rec.get("rule_fingerprint"))
@@ -153,9 +179,9 @@ def standing(rec: dict) -> str:
     return f"stale: {_names(changed)} changed" if changed else "current"
 
 
-def staleness(rec: dict) -> str:
+def staleness(rec: dict, experiments: dict | None = None) -> str:
     """'' when `rec` still belongs to today's code; otherwise a short reason ('stale: ...'); see `standing`."""
-    s = standing(rec)
+    s = standing(rec, experiments)
     return s if s.startswith("stale") else ""
 
 
@@ -163,14 +189,14 @@ def _seeds_text(seeds) -> str:
     return seeds if isinstance(seeds, str) else ",".join(map(str, seeds)) or "—"
 
 
-def _choose(r: dict) -> dict | None:
+def _choose(r: dict, experiments: dict) -> dict | None:
     """The record shown for one id (see the module docstring)."""
     if "experiment" in r:
         return r["experiment"]
     recorded = r.get("book") or r.get("recorded_profile")
     live = r.get("live")
     if recorded is not None and live is not None and live.get("profile") == recorded.get("profile") \
-            and staleness(recorded) and not staleness(live):
+            and staleness(recorded, experiments) and not staleness(live, experiments):
         return live
     return recorded or live
 
@@ -181,10 +207,11 @@ def claims_table(profile: str | None = None) -> list[dict]:
     (the status alone), 'profile', 'seeds', 'source' (where the record lives), 'standing', 'commit', 'time'."""
     prof = current_profile() if profile is None else check_choice("profile", profile, PROFILES)
     recs = _records(prof)
+    experiments: dict = {}  # each recorded experiment's standing, checked once
     rows = []
     for c in load_claims():
         r = recs.get(c.id, {})
-        chosen = _choose(r)
+        chosen = _choose(r, experiments)
         row = {"id": c.id, "claim": c.claim, "paper": c.paper_value, "chapter": CHAPTER_OF.get(c.id, "")}
         if chosen is None:
             row.update(measured="—", run="—", status="not yet measured", decided="not yet measured",
@@ -193,7 +220,7 @@ def claims_table(profile: str | None = None) -> list[dict]:
         else:
             seeds = _seeds_text(chosen.get("seeds", ()))
             kind = "recorded" if chosen.get("_recorded") or chosen.get("_recorded_run") else "live"
-            stand = standing(chosen)
+            stand = standing(chosen, experiments)
             run = (f"{chosen['profile']} ({kind}), seeds {seeds}; {chosen['_source']} at commit "
                    f"{chosen.get('commit', '?')}; {stand}")
             note = chosen["note"]

@@ -33,6 +33,7 @@ from ..paths import artifact_root, package_data, results_root
 STATUSES = ("reproduced", "partly", "not reproduced", "ill-defined in the paper")
 RECORD_ENV = "BKEDIFF_RECORD_CLAIMS"  # comma-separated profiles whose chapter records also go to results/claims/
 RECORDED_PROFILE = "book"  # the profile whose recorded chapter records a clone ships
+LOG_ENV = "BKEDIFF_CLAIMS_LOG"  # a file each written record's id is appended to (how the claims command counts)
 # Modules a chapter imports that only display, dispatch or write results: not part of what produced a number.
 NOT_MEASURING = ("bkediff_minimal.report", "bkediff_minimal.cli", "bkediff_minimal.__main__", "bkediff_minimal.web",
                  "bkediff_minimal.experiments.chapter", "bkediff_minimal.claims.run")
@@ -135,6 +136,9 @@ def write_record(claim_id: str, measured: str, *, status: str, note: str = "", v
     path = atomic_write_text(live_dir(prof) / f"{claim_id}.json", text)
     if prof in recording_profiles():
         atomic_write_text(recorded_dir(prof) / f"{claim_id}.json", text)
+    if os.environ.get(LOG_ENV):
+        with open(os.environ[LOG_ENV], "a") as log:
+            log.write(claim_id + "\n")
     return path
 
 

@@ -1,7 +1,7 @@
 """Recompute every chapter's claims without building the book: ``python -m bkediff_minimal claims``.
 
-``python -m bkediff_minimal claims --profile ci|book [--record] [--chapters STEM ...]`` executes the chapters that
-measure a claim as notebooks (jupytext reads each MyST chapter, a fresh ``python3`` kernel runs it headless,
+``python -m bkediff_minimal claims --profile ci|book [--record] [--jobs N] [--chapters STEM ...]`` executes the
+chapters that measure a claim as notebooks (jupytext reads each MyST chapter, a fresh ``python3`` kernel runs it headless,
 `experiments.chapter.execute_chapter`; no HTML), in book order, in the given profile, on the usual artifact cache
 (so a run after a book build is quick). Every chapter writes its records to ``_artifacts/claims/<profile>/``;
 with ``--record`` they are also written to ``results/claims/<profile>/`` (``BKEDIFF_RECORD_CLAIMS``, see
@@ -17,10 +17,11 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
-from .records import RECORD_ENV, live_dir, read_records, recorded_dir
+from .records import LOG_ENV, RECORD_ENV, live_dir, read_records, recorded_dir
 
 PROVENANCE = "provenance.json"
 
@@ -34,50 +35,84 @@ def claim_chapters() -> list[str]:
     return [c for c in book_chapters() if c in measuring]
 
 
-def _written_since(profile: str, t0: float) -> list[str]:
-    folder = live_dir(profile)
-    return sorted(p.stem for p in folder.glob("*.json") if p.stat().st_mtime >= t0 - 1e-3)
+# Chapters that read other chapters' claim records (the composite score of chapter 23 takes the forecasting and
+# bottleneck chapters' M4, M5, M6, M10): they run after those.
+READS_RECORDS_OF = {"23_hj_dispatch": ("21_wip_forecasting", "22_bottleneck_detection")}
 
 
 def _print(msg: str) -> None:
     print(msg, flush=True)
 
 
-def run_chapters(profile: str, chapters: list[str] | None = None, record: bool = False, timeout: int = 3600,
-                 log=_print) -> dict:
-    """Execute `chapters` (default: every chapter with a claim) in `profile`; returns ``{"chapters": {stem:
-    {"wall_s", "claims", "error"}}, "ok", "wall_s"}`` and, with `record`, writes ``results/claims/<profile>/``."""
+def run_chapter(stem: str, profile: str, env: dict, timeout: int = 3600) -> dict:
+    """Execute one chapter headless in `profile`; returns {'wall_s', 'claims' (ids it recorded), 'finished'} and
+    'error' if a cell failed."""
     from ..experiments.chapter import execute_chapter
+
+    t0 = time.time()
+    entry: dict = {}
+    with tempfile.TemporaryDirectory(prefix="bkediff_claims_") as tmp:
+        log = Path(tmp) / "ids.txt"
+        log.touch()
+        try:
+            res = execute_chapter(stem, profile, env={**env, LOG_ENV: str(log)}, timeout=timeout)
+            entry["wall_s"] = round(res["seconds"], 1)
+        except Exception as e:  # noqa: BLE001 - a failing chapter is reported, the others still run
+            entry["wall_s"] = round(time.time() - t0, 1)
+            msg = str(e).strip().splitlines()
+            entry["error"] = f"{type(e).__name__}: {msg[-1][:300] if msg else ''}"
+        entry["claims"] = sorted(set(log.read_text().split()))
+    entry["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+    return entry
+
+
+def run_chapters(profile: str, chapters: list[str] | None = None, record: bool = False, timeout: int = 3600,
+                 jobs: int = 1, log=_print) -> dict:
+    """Execute `chapters` (default: every chapter with a claim) in `profile`, `jobs` at a time (a chapter that
+    reads others' records after them); returns ``{"chapters": {stem: {"wall_s", "claims", "error"}}, "ok",
+    "wall_s"}`` and, with `record`, writes ``results/claims/<profile>/`` and its provenance."""
     from ..experiments.config import PROFILES
     from ..experiments.recorded import git_commit, machine_description
 
     if profile not in PROFILES:
         raise ValueError(f"profile={profile!r} is not a profile; expected one of {', '.join(PROFILES)}")
+    if jobs < 1:
+        raise ValueError(f"jobs={jobs!r} must be >= 1")
     every = claim_chapters()
     chapters = every if chapters is None else list(chapters)
     unknown = [c for c in chapters if c not in every]
     if unknown:
         raise ValueError(f"chapters {unknown} record no claim; expected some of {', '.join(every)}")
     env = {RECORD_ENV: profile if record else "", "BKEDIFF_PROGRESS": os.environ.get("BKEDIFF_PROGRESS", "0"),
-           "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")}
+           "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1"),
+           "MPLBACKEND": os.environ.get("MPLBACKEND", "agg")}  # no figure is rendered: nothing shows them
+    if jobs > 1:  # chapters side by side: one thread each
+        env.setdefault("OMP_NUM_THREADS", os.environ.get("OMP_NUM_THREADS", "1"))
     t_start = time.time()
     out: dict = {"profile": profile, "chapters": {}, "ok": True}
-    for stem in chapters:
-        t0 = time.time()
-        log(f"{stem} ({profile}) ...")
-        entry: dict = {}
-        try:
-            res = execute_chapter(stem, profile, env=env, timeout=timeout)
-            entry["wall_s"] = round(res["seconds"], 1)
-        except Exception as e:  # noqa: BLE001 - a failing chapter is reported, the others still run
-            entry["wall_s"] = round(time.time() - t0, 1)
-            entry["error"] = f"{type(e).__name__}: {str(e).strip().splitlines()[-1][:300] if str(e).strip() else ''}"
-            out["ok"] = False
-        entry["claims"] = _written_since(profile, t0)
-        entry["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+
+    def done(stem: str, entry: dict) -> None:
         out["chapters"][stem] = entry
-        log(f"  {entry['wall_s']:.0f} s, claims {', '.join(entry['claims']) or 'none'}"
+        out["ok"] &= "error" not in entry
+        log(f"{stem} ({profile}): {entry['wall_s']:.0f} s, claims {', '.join(entry['claims']) or 'none'}"
             + (f"; FAILED: {entry['error']}" if "error" in entry else ""))
+
+    later = [c for c in chapters if any(d in chapters for d in READS_RECORDS_OF.get(c, ()))]
+    first = [c for c in chapters if c not in later]
+    for wave in (first, later):
+        if jobs == 1 or len(wave) == 1:
+            for stem in wave:
+                log(f"{stem} ({profile}) ...")
+                done(stem, run_chapter(stem, profile, env, timeout))
+        else:
+            from concurrent.futures import ProcessPoolExecutor
+
+            log(f"{len(wave)} chapters ({profile}), {jobs} at a time ...")
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                futures = {stem: pool.submit(run_chapter, stem, profile, env, timeout) for stem in wave}
+                for stem in wave:
+                    done(stem, futures[stem].result())
+    out["chapters"] = {c: out["chapters"][c] for c in chapters}
     out["wall_s"] = round(time.time() - t_start, 1)
     if record:
         folder = recorded_dir(profile)
@@ -92,10 +127,11 @@ def run_chapters(profile: str, chapters: list[str] | None = None, record: bool =
         chapters_prov = dict(prov.get("chapters", {}))
         chapters_prov.update(out["chapters"])
         prov = {"profile": profile, "command": f"python -m bkediff_minimal claims --profile {profile} --record"
+                + (f" --jobs {jobs}" if jobs > 1 else "")
                 + ("" if chapters == every else " --chapters " + " ".join(chapters)),
                 "commit": git_commit() or "unknown", "machine": machine_description(),
-                "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_s": out["wall_s"], "complete": out["ok"]
-                and set(chapters_prov) >= set(every),
+                "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_s": out["wall_s"], "jobs": jobs,
+                "complete": out["ok"] and set(chapters_prov) >= set(every),
                 "chapters": {c: chapters_prov[c] for c in every if c in chapters_prov}}
         from ..experiments.artifacts import atomic_write_text
 
@@ -125,6 +161,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record", action="store_true",
                    help="also write the records to results/claims/<profile>/ with provenance.json")
     p.add_argument("--chapters", nargs="+", metavar="STEM", help="only these chapters (default: all with claims)")
+    p.add_argument("--jobs", type=int, default=1, help="chapters run side by side (default 1; 2 on two cores)")
     p.add_argument("--timeout", type=int, default=3600, help="seconds per cell (default 3600)")
     p.add_argument("--recorded", metavar="EXPERIMENT", choices=("pusht",),
                    help="instead: re-derive the claims of a recorded experiment from its recorded files")
@@ -140,7 +177,7 @@ def _run(args: argparse.Namespace) -> int:
     from ..experiments.config import current_profile
 
     profile = args.profile or current_profile()
-    res = run_chapters(profile, args.chapters, record=args.record, timeout=args.timeout)
+    res = run_chapters(profile, args.chapters, record=args.record, timeout=args.timeout, jobs=args.jobs)
     ids = {i for e in res["chapters"].values() for i in e["claims"]}
     print(summary(profile, ids))
     print(f"{len(ids)} claims from {len(res['chapters'])} chapters in {res['wall_s']:.0f} s (profile {profile})"
