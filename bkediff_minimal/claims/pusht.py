@@ -231,14 +231,15 @@ def p9(*, mse: dict, cm: dict, seeds: str = "") -> Decision:
     others = []
     for k in ("abs", "rel"):
         dk, sek = diff(mse[k], cm[k])
-        others.append(f"{P9_READINGS[k]}: MSE {pm(mse[k], 4)} vs CM {pm(cm[k], 4)} (MSE {direction(dk, sek)})")
+        d_k = 5 if k == "abs" else 4
+        others.append(f"{P9_READINGS[k]}: MSE {pm(mse[k], d_k)} vs CM {pm(cm[k], d_k)} (MSE {direction(dk, sek)})")
     where = {"higher": "larger than CM's", "lower": "smaller than CM's, the opposite of the paper's claim",
              "no difference": "not different from CM's beyond 2 s.e."}[direction(d, se)]
-    note = (f"MSE's validation-loss spread is {where} ({pm_diff(d, se, 4)}). Decided on the reading closest to the "
+    note = (f"MSE's validation-loss spread is {where} ({pm_diff(d, se, 5)}). Decided on the reading closest to the "
             "paper's words (the variance of each arm's own validation loss, second half of training, per seed; spread "
             "over seeds); the epoch-to-epoch readings are beside it. Rule: reproduced if MSE's exceeds CM's by more "
             "than 2 s.e.")
-    return Decision("P9", f"{P9_READINGS['sd']}: MSE {pm(mse['sd'], 4)} vs CM {pm(cm['sd'], 4)}; " + "; ".join(others),
+    return Decision("P9", f"{P9_READINGS['sd']}: MSE {pm(mse['sd'], 5)} vs CM {pm(cm['sd'], 5)}; " + "; ".join(others),
                     {"mse": mse, "cm": cm, "difference": d, "se": se}, status, note, seeds=seeds)
 
 
