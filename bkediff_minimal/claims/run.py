@@ -76,8 +76,8 @@ def run_chapters(profile: str, chapters: list[str] | None = None, record: bool =
 
     if profile not in PROFILES:
         raise ValueError(f"profile={profile!r} is not a profile; expected one of {', '.join(PROFILES)}")
-    if jobs < 1:
-        raise ValueError(f"jobs={jobs!r} must be >= 1")
+    if jobs < 1 or timeout < 1:
+        raise ValueError(f"jobs={jobs!r} and timeout={timeout!r} must be >= 1")
     every = claim_chapters()
     chapters = every if chapters is None else list(chapters)
     unknown = [c for c in chapters if c not in every]
