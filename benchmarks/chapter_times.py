@@ -26,7 +26,7 @@ from nbclient.exceptions import CellExecutionError
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bkediff_minimal.experiments.chapter import (  # noqa: E402
-    book_chapters,
+    code_chapters,
     execute_chapter,
     format_duration,
     git_state,
@@ -40,14 +40,14 @@ from bkediff_minimal.experiments.recorded import machine_description  # noqa: E4
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("chapters", nargs="*", help="chapter stems (default: every chapter of _toc.yml)")
+    ap.add_argument("chapters", nargs="*", help="chapter stems (default: every chapter of _toc.yml that runs code)")
     ap.add_argument("--profile", required=True, choices=PROFILES)
     ap.add_argument("--no-rerun", action="store_true", help="skip the second run from the cache")
     ap.add_argument("--no-record", action="store_true", help="print the times, write nothing")
     ap.add_argument("--timeout", type=int, default=3600, help="seconds per cell")
     args = ap.parse_args(argv)
 
-    chapters = args.chapters or book_chapters()
+    chapters = args.chapters or code_chapters()
     env = {"BKEDIFF_PROGRESS": "0", "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")}
     failed = []
     for ch in chapters:

@@ -126,9 +126,10 @@ def chapter_header(chapter: str, profile: str, source: str, times: dict[str, Any
 
 
 def times_table(times: dict[str, Any] | None = None, chapters: list[str] | None = None) -> str:
-    """Every chapter's recorded times in both profiles, as the chapters print them (a Markdown table)."""
+    """Every chapter's recorded times in both profiles, as the chapters print them (a Markdown table); by default
+    the chapters of `_toc.yml` that run code."""
     times = load_times() if times is None else times
-    chapters = book_chapters() if chapters is None else chapters
+    chapters = code_chapters() if chapters is None else chapters
     rows = ["| chapter | " + " | ".join(f"`{p}`: empty cache | `{p}`: again" for p in TIMED_PROFILES) + " |",
             "|---|" + "---|---|" * len(TIMED_PROFILES)]
     for ch in chapters:
@@ -185,6 +186,11 @@ def book_chapters() -> list[str]:
 
     walk(toc)
     return [Path(f).stem for f in files]
+
+
+def code_chapters() -> list[str]:
+    """The chapters of `_toc.yml` that run code (not the notation, glossary, ... pages), in book order."""
+    return [ch for ch in book_chapters() if any(c.cell_type == "code" for c in read_chapter(ch).cells)]
 
 
 def chapter_path(chapter: str) -> Path:
