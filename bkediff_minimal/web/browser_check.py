@@ -291,8 +291,8 @@ def _check_notebook(text: str) -> str | None:
         nbformat.validate(nb)
     except Exception as exc:
         return f"not a valid notebook ({type(exc).__name__}: {str(exc)[:80]})"
-    if not any(c.cell_type == "code" for c in nb.cells):
-        return "a notebook without code cells"
+    if not nb.cells:
+        return "an empty notebook"  # a page of prose only (the course plan, notation) has markdown cells only
     if any(c.get("outputs") for c in nb.cells if c.cell_type == "code"):
         return "a notebook with outputs (downloads are stripped)"
     return None

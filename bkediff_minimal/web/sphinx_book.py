@@ -88,8 +88,6 @@ def _notebook_download(app: Sphinx, pagename: str, templatename: str, context: d
     import jupytext
 
     nb = jupytext.read(src)
-    if not any(cell.cell_type == "code" for cell in nb.cells):
-        return  # a page of prose only (notation, course plan): its source is the download
     for cell in nb.cells:
         if cell.cell_type == "code":
             cell.outputs, cell.execution_count = [], None
