@@ -42,13 +42,14 @@ import torch
 from scipy.linalg import solve_triangular
 from torch import nn
 
-from .diffusion import GaussianDenoiser, GaussianMixtureDenoiser, NoiseSchedule, ddpm_sample, train_denoiser
+from .diffusion import GaussianDenoiser, GaussianMixtureDenoiser, NoiseSchedule, ddpm_sample
 from .experiments import artifacts
 from .experiments.config import ExperimentConfig
 from .kernels import matern_gram, stable_cholesky, time_grid
 from .nets.fno import FNO1d
 from .noise import ColoredNoise, GaussianNoise, WhiteNoise
 from .spectra import gaussian_kl, mercer_spectrum, quadrature_weights
+from .training import train_denoiser
 
 NOISE_NU, NOISE_LENGTH_SCALE, NOISE_VARIANCE = 1.5, 0.3, 1.0  # the colored noise C of every colored arm
 
@@ -509,7 +510,7 @@ def make_model(cfg: ResolutionConfig, arm: str, affine: bool = True) -> nn.Modul
 
 def train_arm(cfg: ResolutionConfig, arm: str, data: torch.Tensor, schedule: NoiseSchedule, seed: int,
               affine: bool = True, steps: int | None = None) -> tuple[nn.Module, list[float]]:
-    """Train `arm` on `data` (n, t_p, 1) with the library's training loop (`diffusion.train_denoiser`)."""
+    """Train `arm` on `data` (n, t_p, 1) with the library's training loop (`training.train_denoiser`)."""
     kind, loss, _ = ARMS[arm]
     torch.manual_seed(seed)
     model = make_model(cfg, arm, affine)

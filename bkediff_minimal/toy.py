@@ -16,12 +16,13 @@ from typing import ClassVar
 import numpy as np
 import torch
 
-from .diffusion import NoiseSchedule, ddpm_sample, train_denoiser
+from .diffusion import NoiseSchedule, ddpm_sample
 from .errors import check_fields, check_int
 from .experiments import artifacts
 from .experiments.config import ExperimentConfig
 from .nets import ConditionalUnet1D, count_parameters
 from .noise import ColoredNoise, GaussianNoise, WhiteNoise
+from .training import train_denoiser
 
 ARMS = {  # name: (training/reverse noise, loss)
     "white+MSE": ("white", "mse"),

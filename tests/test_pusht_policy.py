@@ -22,12 +22,12 @@ from bkediff_minimal.pusht.policy import (
 )
 from bkediff_minimal.pusht.train import (
     PolicyTrainConfig,
-    cosine_with_warmup,
     ema_decay,
     parse_arm,
     split_episodes,
     train_policy,
 )
+from bkediff_minimal.training import cosine_schedule
 
 TINY = dict(down_dims=(8, 16), diffusion_step_embed_dim=8, sampler="ddim", num_inference_steps=3)
 
@@ -141,7 +141,7 @@ def test_training_steps_decrease_loss_on_a_repeated_batch(arm):
 
 
 def test_schedule_and_ema_decay_closed_forms():
-    f = cosine_with_warmup(10, 110)
+    f = cosine_schedule(110, 10)
     assert f(0) == 0 and f(5) == 0.5 and f(10) == 1.0 and abs(f(60) - 0.5) < 1e-12 and abs(f(110)) < 1e-12
     assert ema_decay(0) == 0.0 and abs(ema_decay(1) - (1 - 2 ** -0.75)) < 1e-12 and ema_decay(10**9) == 0.9999
 

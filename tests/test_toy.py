@@ -4,9 +4,10 @@ import pytest
 import torch
 
 from bkediff_minimal import spectra, toy
-from bkediff_minimal.diffusion import NoiseSchedule, train_denoiser
+from bkediff_minimal.diffusion import NoiseSchedule
 from bkediff_minimal.nets import ConditionalUnet1D
 from bkediff_minimal.noise import ColoredNoise
+from bkediff_minimal.training import train_denoiser
 
 
 def test_sinusoid_curves():

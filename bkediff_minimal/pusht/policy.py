@@ -41,6 +41,7 @@ from ..errors import UserError, check_finite_array
 from ..experiments.artifacts import load_state_dict, read_state_file, save_state_dict
 from ..nets import ConditionalUnet1D
 from ..noise import ColoredNoise, GaussianNoise, WhiteNoise
+from ..training import LossFn, denoising_loss
 
 OBS_DIM = 5  # [agent_x, agent_y, block_x, block_y, block_angle]
 ACTION_DIM = 2  # commanded agent position
@@ -319,6 +320,16 @@ class DiffusionPolicy(nn.Module):
     def noise_from_output(self, out: torch.Tensor) -> torch.Tensor:
         """eta_hat from the network's output: itself ('eta') or L xi_hat ('xi', see `PolicySpec.prediction`)."""
         return self.noise.color(out) if self.spec.prediction == "xi" else out
+
+    def compute_loss(self, x0: torch.Tensor, obs_norm: torch.Tensor, t: torch.Tensor, eta: torch.Tensor,
+                     loss_fn: LossFn, net: nn.Module | None = None) -> torch.Tensor:
+        """The denoising loss (`training.denoising_loss`) of normalized action chunks x0 (B, pred_horizon, 2) given
+        normalized histories (B, obs_horizon, 5), steps t and noise eta. `net` is the network to call (default
+        `model`; a `DistributedDataParallel` wrapper of it when data parallel)."""
+        net = self.model if net is None else net
+        cond = self.condition(obs_norm)
+        return denoising_loss(lambda xt, tt: self.noise_from_output(net(xt, tt, cond)), x0, t, eta, self.schedule,
+                              loss_fn)
 
     def _obs_batch(self, obs_history) -> tuple[torch.Tensor, bool]:
         obs = torch.as_tensor(np.asarray(obs_history, dtype=np.float32))

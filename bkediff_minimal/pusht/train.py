@@ -44,6 +44,7 @@ from ..experiments.artifacts import Checkpointer, cached
 from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
 from ..losses import loss_by_name, mse_loss
+from ..training import cosine_lr, draw_steps_and_noise, optimizer_step
 from .policy import DiffusionPolicy, PolicySpec, PushTWindowDataset
 
 ARM_RE = re.compile(r"^(white|colored)-(mse|cm|mixed)([0-9]*\.?[0-9]+)?(-xi)?$")
@@ -150,16 +151,6 @@ class PolicyTrainConfig(ExperimentConfig):
 
 
 # ---------------------------------------------------------------------------------------------- pieces
-def cosine_with_warmup(warmup_steps: int, total_steps: int) -> Callable[[int], float]:
-    """diffusers' ``get_cosine_schedule_with_warmup`` (half a cosine): the lr multiplier at optimizer step k."""
-    def f(k: int) -> float:
-        if k < warmup_steps:
-            return k / max(1, warmup_steps)
-        progress_ = (k - warmup_steps) / max(1, total_steps - warmup_steps)
-        return max(0.0, 0.5 * (1.0 + math.cos(math.pi * progress_)))
-    return f
-
-
 def ema_decay(k: int, power: float = 0.75, max_value: float = 0.9999) -> float:
     """Diffusion Policy's EMAModel decay for the k-th update (k = 0, 1, ...): 0 at k = 0 (a copy), then
     1 - (1 + k)^-power, capped at max_value."""
@@ -342,7 +333,7 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     ema = copy.deepcopy(model).requires_grad_(False) if ctx.is_main else None  # the EMA lives on rank 0
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.95, 0.999), eps=1e-8,
                             weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, cosine_with_warmup(cfg.warmup_steps, cfg.steps))
+    sched = cosine_lr(opt, cfg.steps, cfg.warmup_steps)
     gen = torch.Generator().manual_seed(cfg.seed + 1)  # steps and noise of the training batches
 
     n = len(train_ds)
@@ -399,16 +390,11 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
         if epoch != perm_epoch:
             perm, perm_epoch = _epoch_perm(cfg.seed, epoch, n), epoch
         idx = perm[pos * B:(pos + 1) * B]  # the global batch; the steps and noise are drawn for all of it
-        t = torch.randint(0, cfg.num_train_timesteps, (len(idx),), generator=gen)
-        eta = policy.noise.sample((len(idx), *act_n.shape[1:]), generator=gen).to(act_n.dtype)
+        t, eta = draw_steps_and_noise(len(idx), (len(idx), *act_n.shape[1:]), policy.noise, policy.schedule,
+                                      generator=gen, dtype=act_n.dtype)
         idx, t, eta = idx[rows], t[rows].to(dev), eta[rows].to(dev)  # this rank's shard (all rows for one rank)
-        x0, cond = act_n[idx], obs_n[idx]
-        xt, eta = q_sample(x0, t, policy.noise, policy.schedule, eta=eta)
-        loss = loss_fn(policy.noise_from_output(net(xt, t, policy.condition(cond))), eta)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
+        loss = policy.compute_loss(act_n[idx], obs_n[idx], t, eta, loss_fn, net=net)
+        optimizer_step(loss, opt, sched)
         if ema is not None:
             ema_update(ema, model, ema_decay(k, cfg.ema_power, cfg.ema_max))
         loss_v = float(loss.detach())
