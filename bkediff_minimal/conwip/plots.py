@@ -58,3 +58,67 @@ def fan_chart(ax, past_t, past, fut_t, samples, truth=None, color="C0", label=No
     ax.plot(fut_t, samples.mean(0), color=color, lw=1.5, label=label)
     if truth is not None:
         ax.plot(fut_t, truth, color="k", lw=1.2, ls="--")
+
+
+def line_dynamics(trace, line: LineConfig, first: int = 300):
+    """Three panels of one simulated run: the queue snapshots of the first `first` steps, WIP against the cap with
+    the outside queue, and the queue-length distribution of every station."""
+    import matplotlib.pyplot as plt
+
+    show = slice(0, min(first, trace.n_steps))
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7))
+    for k in range(line.n_stations):
+        axes[0].plot(trace.times[show], trace.queues[show, k], lw=1.8 if k == line.bottleneck_index else 1.0,
+                     label=f"S{k + 1}")
+    axes[0].set_ylabel("jobs at station")
+    axes[0].legend(ncol=line.n_stations, fontsize=8)
+    axes[0].set_title(f"queue snapshots (first {show.stop} steps after warm-up)")
+    axes[1].plot(trace.times, trace.wip, lw=0.6, label="WIP (in the line)")
+    axes[1].axhline(line.wip_cap, color="k", ls=":", lw=1)
+    axes[1].set_ylabel("WIP")
+    ax2 = axes[1].twinx()
+    ax2.plot(trace.times, trace.outside, color="C3", lw=1, label="outside the line")
+    ax2.set_ylabel("waiting outside", color="C3")
+    axes[1].set_title("WIP against the cap, and the queue outside the line")
+    for k in range(line.n_stations):
+        h = np.bincount(trace.queues[:, k], minlength=line.wip_cap + 1)[: line.wip_cap + 1] / trace.n_steps
+        axes[2].plot(np.arange(line.wip_cap + 1), h, marker=".", label=f"S{k + 1}")
+    axes[2].set_xlabel("jobs at station")
+    axes[2].set_ylabel("fraction of snapshots")
+    axes[2].set_title("queue-length distributions")
+    fig.tight_layout()
+    return fig
+
+
+def mva_comparison(rows: np.ndarray, rates, caps):
+    """Simulated throughput (+- 2 s.e.) of the saturated line per Gamma shape against MVA's exact exponential
+    curve and the bottleneck rate; `rows` has columns (shape, N, simulated X, s.e., MVA X)."""
+    import matplotlib.pyplot as plt
+
+    from .mva import mva_closed_serial
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, shape in enumerate(dict.fromkeys(rows[:, 0])):
+        r = rows[rows[:, 0] == shape]
+        ax.errorbar(r[:, 1], r[:, 2], yerr=2 * r[:, 3], fmt="o", color=f"C{i}", capsize=3,
+                    label=f"SimPy, Gamma shape {shape:g} (+- 2 se)")
+    ns = np.arange(1, max(caps) + 1)
+    ax.plot(ns, [mva_closed_serial(rates, int(n)).throughput for n in ns], "k-", lw=1,
+            label="MVA (exact for exponential service)")
+    ax.axhline(np.min(rates), color="k", ls=":", lw=1, label="bottleneck rate")
+    ax.set_xlabel("WIP level N (cards)")
+    ax.set_ylabel("throughput X(N), jobs / step")
+    ax.legend(fontsize=8)
+    ax.set_title("Closed line: simulation against Mean Value Analysis")
+    return fig
+
+
+def shadow_prices(prices, title="Duals of the throughput LP: only the bottleneck's capacity is worth anything"):
+    """Bar chart of the LP's shadow price per station."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 2.6))
+    ax.bar([f"S{k + 1}" for k in range(len(prices))], prices, color="C3")
+    ax.set_ylabel("shadow price (jobs per unit time)")
+    ax.set_title(title)
+    return fig
