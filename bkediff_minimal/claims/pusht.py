@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.stats import spearmanr
 
 from .registry import Decision, rule
 from .stats import K_SE, above, below, diff, direction, pm, pm_diff
@@ -133,9 +134,8 @@ def p6(*, residual: dict, base: dict, seeds: str = "") -> Decision:
 
 
 def _spearman(x, y) -> float:
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    rx, ry = np.argsort(np.argsort(x)), np.argsort(np.argsort(y))
-    return float(np.corrcoef(rx, ry)[0, 1]) if len(x) > 1 else float("nan")
+    """Spearman's rho (`scipy.stats.spearmanr`: ties share their average rank); NaN for fewer than 2 points."""
+    return float(spearmanr(np.asarray(x, float), np.asarray(y, float)).statistic) if len(x) > 1 else float("nan")
 
 
 @rule("P7")

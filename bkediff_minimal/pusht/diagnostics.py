@@ -25,6 +25,7 @@ from typing import Sequence
 
 import numpy as np
 import torch
+from scipy.stats import rankdata
 
 from ..diffusion import q_sample
 from ..residual import continuous_eps, forward_residual, h_norm, posterior_mean_from_eps, reverse_residual
@@ -141,14 +142,5 @@ def auroc(scores: Sequence[float], labels: Sequence[bool]) -> float:
     n1, n0 = int(y.sum()), int((~y).sum())
     if n1 == 0 or n0 == 0:
         return float("nan")
-    order = np.argsort(s, kind="mergesort")
-    ranks = np.empty(len(s))
-    sorted_s = s[order]
-    i = 0
-    while i < len(s):  # average ranks over ties
-        j = i
-        while j + 1 < len(s) and sorted_s[j + 1] == sorted_s[i]:
-            j += 1
-        ranks[order[i:j + 1]] = 0.5 * (i + j) + 1.0
-        i = j + 1
+    ranks = rankdata(s)  # 1-based, ties share their average rank
     return float((ranks[y].sum() - n1 * (n1 + 1) / 2.0) / (n1 * n0))
