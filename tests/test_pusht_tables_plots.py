@@ -79,8 +79,7 @@ def test_success_tolerance_brackets_the_threshold():
 
 
 def test_chapter_10_figures_and_table(tmp_path):
-    from bkediff_minimal.pusht import PushTEnv
-    from bkediff_minimal.pusht import dataset as demos
+    from bkediff_minimal.pusht import PushTEnv, dataset as demos
     from bkediff_minimal.pusht.env import sample_initial_state
     from bkediff_minimal.pusht.evaluate import PushTEvalConfig
 

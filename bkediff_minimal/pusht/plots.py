@@ -472,7 +472,7 @@ def one_rollout_diagnostics(call_steps, residuals: dict, drift, rewards, title: 
     import matplotlib.pyplot as plt
 
     labels = {"rev": r"$\Vert R_{rev}\Vert_H$", "rev_cm": r"$\Vert L^{-1}R_{rev}\Vert$",
-              "fwd": r"$\Vert R_{fwd}[h]\Vert_H$"}
+              "fwd": r"$\Vert R_{fwd}[\hat x_0]\Vert_H$"}
     fig, ax = plt.subplots(1, 2, figsize=(11, 3.4))
     for key, v in residuals.items():
         ax[0].plot(call_steps, v, "o-", ms=3, label=labels.get(key, key))
