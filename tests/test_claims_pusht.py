@@ -26,6 +26,38 @@ def test_p1(cm, mse, se, xi, status):
     assert d.status == status
 
 
+def pair(lo, hi, n=200):
+    return {"mean": (lo + hi) / 2, "lo": lo, "hi": hi, "n": n, "level": 0.95}
+
+
+@pytest.mark.parametrize("cm, paired, status, words", [
+    # the study says CM is clearly below MSE; the protocol agrees on both conventions
+    (0.40, {"dp": pair(-0.44, -0.35), "gym": pair(-0.43, -0.34)}, "not reproduced", "(lower) agrees"),
+    # no gain in either reading (an interval containing 0 is no difference): the verdicts agree
+    (0.40, {"dp": pair(-0.44, -0.35), "gym": pair(-0.10, 0.001)}, "not reproduced", "(mixed) agrees"),
+    (0.40, {"dp": pair(-0.05, 0.001), "gym": pair(-0.04, 0.002)}, "not reproduced", "(no difference) agrees"),
+    # the protocol finds a gain the study does not: partly
+    (0.80, {"dp": pair(0.001, 0.08), "gym": pair(0.01, 0.09)}, "partly", "contradicts"),
+    # the study reproduces, the protocol finds no difference (interval just containing 0): partly
+    (0.90, {"dp": pair(-0.001, 0.08)}, "partly", "contradicts"),
+    (0.90, {"dp": pair(0.001, 0.08)}, "reproduced", "(higher) agrees"),  # just above 0
+])
+def test_p1_with_the_protocols_paired_reading(cm, paired, status, words):
+    d = claims.decide("P1", cm=st(cm, 0.02), mse=st(0.80, 0.02), protocol="x", paired=paired)
+    assert d.status == status and words in d.note
+    assert "bootstrap interval" in d.measured and all(f"{c}: " in d.measured for c in paired)
+
+
+def test_p10_with_the_protocols_paired_reading():
+    lower = {"dp": pair(-0.70, -0.58), "gym": pair(-0.71, -0.59)}
+    d = claims.decide("P10", cm=st(0.02, 0.02), mse=st(0.70, 0.02), area_cm=0.0, area_mse=0.3, steps=300,
+                      paired=lower)
+    assert d.status == "not reproduced" and "(lower) agrees" in d.note
+    d = claims.decide("P10", cm=st(0.62, 0.02), mse=st(0.51, 0.02), area_cm=0.3, area_mse=0.2, steps=300,
+                      paired={"dp": pair(-0.01, 0.05)})
+    assert d.status == "partly" and "contradicts" in d.note
+
+
 def test_p2_is_ill_defined_and_gives_both_mse_arms_and_the_drift():
     d = claims.decide("P2", colored_mse=st(0.432, 0.018, 1), white_mse=st(0.366, 0.002), drift_colored_mse=st(0.23),
                       drift_white_mse=st(0.19))

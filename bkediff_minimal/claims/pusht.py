@@ -42,10 +42,51 @@ def _seeds(seeds) -> str:
     return seeds if isinstance(seeds, str) else ""
 
 
+def paired_direction(interval: dict) -> str:
+    """'higher' / 'lower' if a paired difference's confidence interval lies above / below 0, else 'no difference'."""
+    if interval["lo"] > 0:
+        return "higher"
+    if interval["hi"] < 0:
+        return "lower"
+    return "no difference"
+
+
+def _paired_reading(paired: dict | None, what: str, digits: int = 3) -> tuple[str, str | None]:
+    """The second reading of P1 / P10 on the evaluation protocol (`pusht.protocol`): `paired` maps a seed convention
+    to the paired difference CM - MSE over the same episodes (mean, lo, hi of a bootstrap interval, n). Returns the
+    text and the direction shared by every convention ('higher', 'lower', 'no difference'; 'mixed' if they
+    disagree; None without a reading)."""
+    if not paired:
+        return "", None
+    dirs = {conv: paired_direction(p) for conv, p in paired.items()}
+    parts = [f"{conv}: {p['mean']:+.{digits}f} [{p['lo']:+.{digits}f}, {p['hi']:+.{digits}f}] ({p['n']} episodes)"
+             for conv, p in paired.items()]
+    level = next(iter(paired.values())).get("level", 0.95)
+    text = (f"; protocol (shipped policies, {what} CM - MSE paired over the same episodes, "
+            f"{100 * level:.0f}% bootstrap interval) " + ", ".join(parts))
+    shared = set(dirs.values())
+    return text, shared.pop() if len(shared) == 1 else "mixed"
+
+
+def _with_protocol(status: str, study_dir: str, protocol_dir: str | None) -> tuple[str, str]:
+    """The study (over seeds) decides; the claim (CM above MSE) holds in a reading whose direction is 'higher'. A
+    protocol reading whose verdict differs from the study's makes the claim 'partly'. Returns the status and a
+    sentence for the note."""
+    if protocol_dir is None:
+        return status, ""
+    if (protocol_dir == "higher") == (study_dir == "higher"):
+        return status, f" The protocol's paired reading ({protocol_dir}) agrees with the study's verdict."
+    return "partly", (f" The protocol's paired reading ({protocol_dir}) contradicts the study's ({study_dir}) on the "
+                      "same policies: partly.")
+
+
 @rule("P1")
-def p1(*, cm: dict, mse: dict, xi: dict | None = None, protocol: str = "", seeds: str = "") -> Decision:
+def p1(*, cm: dict, mse: dict, xi: dict | None = None, protocol: str = "", paired: dict | None = None,
+       seeds: str = "") -> Decision:
     """Reproduced if CM beats MSE by more than 2 s.e. and P1_MIN_GAIN; partly if only the xi-parameterized CM
-    arm does, or CM's gain is significant but smaller; not reproduced otherwise."""
+    arm does, or CM's gain is significant but smaller; not reproduced otherwise. `paired` (optional): the
+    evaluation protocol's paired score difference CM - MSE per seed convention; a direction that contradicts the
+    study's makes it partly (`_with_protocol`)."""
     d, se = diff(cm, mse)
     extra, xi_better = "", False
     if xi is not None and xi["n"]:
@@ -58,13 +99,18 @@ def p1(*, cm: dict, mse: dict, xi: dict | None = None, protocol: str = "", seeds
         status = "partly"
     else:
         status = "not reproduced"
+    study_dir = direction(d, se)
     where = {"higher": "CM scores significantly above MSE", "lower": "CM scores significantly below MSE",
-             "no difference": "CM and MSE do not differ beyond 2 s.e"}[direction(d, se)]
-    note = (f"{where}. Rule: reproduced if CM beats MSE by more than 2 s.e. and {100 * P1_MIN_GAIN:.0f}%; partly if "
-            "only the xi-parameterized CM arm (or a smaller gain) does. The paper's PushT is image-based with an 8M "
-            "net and 5 seeds; here state-based, 1M net (P15).")
+             "no difference": "CM and MSE do not differ beyond 2 s.e"}[study_dir]
+    ptext, pdir = _paired_reading(paired, "score")
+    status, agree = _with_protocol(status, study_dir, pdir)
+    note = (f"{where}.{agree} Rule: reproduced if CM beats MSE by more than 2 s.e. and {100 * P1_MIN_GAIN:.0f}%; "
+            "partly if only the xi-parameterized CM arm (or a smaller gain) does, or if the evaluation protocol's "
+            "paired reading contradicts the study's direction. The paper's PushT is image-based with an 8M net and 5 "
+            "seeds; here state-based, 1M net (P15).")
     return Decision("P1", f"score colored-CM {pm(cm)} vs white-MSE {pm(mse)} ({protocol}); difference "
-                          f"{pm_diff(d, se)}{extra}", {"cm": cm, "mse": mse, "xi": xi}, status, note, seeds=seeds)
+                          f"{pm_diff(d, se)}{extra}{ptext}", {"cm": cm, "mse": mse, "xi": xi, "paired": paired},
+                    status, note, seeds=seeds)
 
 
 @rule("P2")
@@ -244,18 +290,23 @@ def p9(*, mse: dict, cm: dict, seeds: str = "") -> Decision:
 
 
 @rule("P10")
-def p10(*, cm: dict, mse: dict, area_cm: float, area_mse: float, steps: int, seeds: str = "") -> Decision:
+def p10(*, cm: dict, mse: dict, area_cm: float, area_mse: float, steps: int, paired: dict | None = None,
+        seeds: str = "") -> Decision:
     """'Cumulative per-step success' read as the fraction of episodes solved by step t: reproduced if CM's success
-    rate exceeds MSE's by more than 2 s.e.; not reproduced otherwise."""
+    rate exceeds MSE's by more than 2 s.e.; not reproduced otherwise. `paired` (optional): the evaluation
+    protocol's paired success difference CM - MSE per seed convention; a contradicting direction makes it partly."""
     d, se = diff(cm, mse)
-    where = {"higher": "above", "lower": "significantly below", "no difference": "not different from"}[direction(d, se)]
-    note = (f"CM's success rate is {where} MSE's ({pm_diff(d, se, 2)}). 'Cumulative per-step success' read as the "
-            "fraction of episodes solved by step t; rule: reproduced if CM's success rate exceeds MSE's by more than "
-            "2 s.e.")
+    study_dir = direction(d, se)
+    where = {"higher": "above", "lower": "significantly below", "no difference": "not different from"}[study_dir]
+    ptext, pdir = _paired_reading(paired, "success", digits=2)
+    status, agree = _with_protocol("reproduced" if above(d, se) else "not reproduced", study_dir, pdir)
+    note = (f"CM's success rate is {where} MSE's ({pm_diff(d, se, 2)}).{agree} 'Cumulative per-step success' read as "
+            "the fraction of episodes solved by step t; rule: reproduced if CM's success rate exceeds MSE's by more "
+            "than 2 s.e.; partly if the evaluation protocol's paired reading contradicts the study's direction.")
     return Decision("P10", f"success rate by step {steps}: CM {pm(cm, 2)} vs MSE {pm(mse, 2)}; mean of the cumulative "
-                           f"success curve over steps 1-{steps}: CM {area_cm:.3f} vs MSE {area_mse:.3f}",
-                    {"cm": cm, "mse": mse, "area_cm": area_cm, "area_mse": area_mse},
-                    "reproduced" if above(d, se) else "not reproduced", note, seeds=seeds)
+                           f"success curve over steps 1-{steps}: CM {area_cm:.3f} vs MSE {area_mse:.3f}{ptext}",
+                    {"cm": cm, "mse": mse, "area_cm": area_cm, "area_mse": area_mse, "paired": paired},
+                    status, note, seeds=seeds)
 
 
 @rule("P11")
