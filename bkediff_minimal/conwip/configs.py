@@ -53,17 +53,20 @@ class ForecastConfig(ExperimentConfig):
     kernel_size: int = 5
     step_embed_dim: int = 32
     diffusion_steps: int = 100
-    train_steps: int = 2_000
+    train_steps: int = 1_500  # per diffusion arm (the recorded sweep, `conwip.forecast_sweep`, trains longer)
     batch_size: int = 128
-    lr: float = 1e-3
+    lr: float = 1e-3  # the paper's CM arm (the network predicts eta)
+    lr_xi: float = 1e-3  # the CM arm with the network predicting the white draw xi (eta_hat = L xi_hat)
+    lr_mse: float = 1e-3  # colored noise + MSE
     val_every: int = 100
     n_val: int = 1024  # validation windows for the CM loss
     n_samples: int = 16  # sample paths per test window
     ddim_steps: int = 10
+    clip_x0: bool = True  # samplers clip the x0 estimate to the physical range [0, WIP cap] (in z units)
     # LSTM baseline (MSE on the same windows)
     lstm_hidden: int = 64
     lstm_layers: int = 2
-    lstm_steps: int = 2_000
+    lstm_steps: int = 1_500
     lstm_lr: float = 2e-3
     starvation_run: int = 5  # a starvation event: a queue empty at >= 5 consecutive snapshots of the horizon
     train_seed: int = 0

@@ -12,7 +12,8 @@ plain MSE.
 *LSTM* (the paper's "LSTM+CONWIP" forecaster): ``LSTMForecaster`` maps the past window to the whole 16-step
 forecast at once, trained with MSE on the same z-scored windows.
 
-Both train with AdamW on random mini-batches of the training windows, keep the weights of the best validation
+Both train with AdamW on random mini-batches of the training windows (the library's shared step and cosine
+schedule, `training.optimizer_step` / `training.cosine_lr`; the diffusion loss is `training.denoising_loss`), keep the weights of the best validation
 loss (the CM loss for InfDiff, as the paper's "best validation Cameron-Martin loss"; MSE for the LSTM), run on one
 thread (with two cores shared by other jobs, two threads were ~10x slower here), and checkpoint so an interrupted
 run resumes.
@@ -25,7 +26,6 @@ process with the same batch takes.
 from __future__ import annotations
 
 import copy
-import math
 import time
 from pathlib import Path
 
@@ -39,6 +39,7 @@ from ..experiments.progress import progress
 from ..losses import cameron_martin_loss, mse_loss
 from ..nets import ConditionalUnet1D, LSTMForecaster
 from ..noise import ColoredNoise
+from ..training import cosine_lr, denoising_loss, draw_steps_and_noise, optimizer_step
 from .configs import ForecastConfig
 from .datasets import WindowSplits, simulate_splits
 
@@ -50,9 +51,37 @@ def forecast_noise(cfg: ForecastConfig) -> ColoredNoise:
     return ColoredNoise(cfg.horizon, length_scale=cfg.length_scale, variance=cfg.variance)
 
 
-def make_infdiff(cfg: ForecastConfig, n_stations: int = 6) -> ConditionalUnet1D:
-    return ConditionalUnet1D(n_stations, cfg.past * n_stations, diffusion_step_embed_dim=cfg.step_embed_dim,
-                             down_dims=cfg.down_dims, kernel_size=cfg.kernel_size)
+class WhiteOutput(torch.nn.Module):
+    """The xi-parameterization: the network predicts the white draw xi and eta_hat = L xi_hat (a fixed linear
+    output layer). With eta = L xi the Cameron-Martin loss of eta_hat is the plain MSE on xi: the same minimiser as
+    the eta-parameterization, but a well-conditioned output space (the PushT arm ``colored-cm-xi``)."""
+
+    def __init__(self, net: torch.nn.Module, noise: ColoredNoise):
+        super().__init__()
+        self.net, self.noise = net, noise
+
+    def forward(self, x, t, cond=None):
+        return self.noise.color(self.net(x, t, cond))
+
+
+# the diffusion arms: (loss, prediction); "cm" is the paper's literal InfDiff
+ARMS = {"cm": ("cm", "eta"), "cm-xi": ("cm", "xi"), "mse": ("mse", "eta")}
+ARM_FILES = {"cm": "infdiff.pt", "cm-xi": "infdiff_xi.pt", "mse": "infdiff_mse.pt"}
+ARM_KEYS = {"cm": "infdiff", "cm-xi": "infdiff_xi", "mse": "infdiff_mse"}  # result keys (``<key>_info``, train_s)
+
+
+def arm_lr(cfg: ForecastConfig, arm: str) -> float:
+    """The learning rate of a diffusion arm (``cfg.lr`` for the paper's CM arm, ``lr_xi``, ``lr_mse``)."""
+    return {"cm": cfg.lr, "cm-xi": cfg.lr_xi, "mse": cfg.lr_mse}[arm]
+
+
+def make_infdiff(cfg: ForecastConfig, n_stations: int = 6, prediction: str = "eta") -> torch.nn.Module:
+    """The InfDiff U-Net; ``prediction='xi'`` wraps it in `WhiteOutput` (eta_hat = L xi_hat)."""
+    if prediction not in ("eta", "xi"):
+        raise ValueError(f"prediction={prediction!r}; expected 'eta' or 'xi'")
+    net = ConditionalUnet1D(n_stations, cfg.past * n_stations, diffusion_step_embed_dim=cfg.step_embed_dim,
+                            down_dims=cfg.down_dims, kernel_size=cfg.kernel_size)
+    return WhiteOutput(net, forecast_noise(cfg)) if prediction == "xi" else net
 
 
 def make_lstm(cfg: ForecastConfig, n_stations: int = 6) -> LSTMForecaster:
@@ -82,7 +111,7 @@ def _train(model, loss_fn, val_fn, train_past, train_fut, steps, batch, lr, val_
     rows = distributed.shard(batch, ctx.rank, ctx.world_size)
     torch.manual_seed(seed)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-6)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, steps) / steps)))
+    sched = cosine_lr(opt, steps)  # half a cosine from lr to 0 over the run, no warm-up
     ck = Checkpointer(workdir, f"{desc}_ckpt.pt") if workdir is not None else None
     start, hist = 0, {"step": [], "train": [], "val": []}
     best, best_state = float("inf"), None
@@ -100,11 +129,7 @@ def _train(model, loss_fn, val_fn, train_past, train_fut, steps, batch, lr, val_
         model.train()
         idx = torch.randint(0, n, (batch,), generator=gen)  # the global batch (drawn alike on every rank)
         loss = loss_fn(net, train_past[idx], train_fut[idx], gen, rows)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        sched.step()
+        optimizer_step(loss, opt, sched, max_grad_norm=1.0)
         running.append(distributed.all_reduce_mean([loss.item()], ctx)[0] if ctx.distributed else loss.item())
         if (step + 1) % val_every == 0 or step + 1 == steps:
             model.eval()
@@ -124,31 +149,31 @@ def diffusion_loss(model, past, fut, noise, schedule, gen, loss="cm", rows: slic
     """One Monte Carlo estimate of the denoising loss: t ~ U{0..N-1}, eta ~ N(0, C), x_t = q_sample(x_0, t).
 
     t and eta are drawn (on the CPU) for the whole batch; `rows` keeps a rank's shard of it (data parallel)."""
-    B = len(past)
-    t = torch.randint(0, schedule.num_train_timesteps, (B,), generator=gen)
-    eta = noise.sample(fut.shape, generator=gen).to(fut.dtype)
+    t, eta = draw_steps_and_noise(len(past), fut.shape, noise, schedule, generator=gen, dtype=fut.dtype)
     if rows is not None:
         past, fut, t, eta = past[rows], fut[rows], t[rows], eta[rows]
     t, eta = t.to(fut.device), eta.to(fut.device)
-    x_t, eta = q_sample(fut, t, noise, schedule, eta=eta)
-    eta_hat = model(x_t, t, past.flatten(1))
-    return cameron_martin_loss(eta_hat, eta, noise) if loss == "cm" else mse_loss(eta_hat, eta)
+    loss_fn = (lambda e_hat, e: cameron_martin_loss(e_hat, e, noise)) if loss == "cm" else mse_loss
+    return denoising_loss(lambda x_t, tt: model(x_t, tt, past.flatten(1)), fut, t, eta, schedule, loss_fn)
 
 
-def train_infdiff(cfg: ForecastConfig, splits: WindowSplits, workdir=None, loss: str = "cm", device=None):
+def train_infdiff(cfg: ForecastConfig, splits: WindowSplits, workdir=None, loss: str = "cm", device=None,
+                  prediction: str = "eta", lr: float | None = None):
     """Train the InfDiff forecaster; returns (model, info) with the validation-loss history.
 
     ``loss='cm'`` is the paper's Cameron-Martin loss; ``'mse'`` trains the same network on the same colored noise
     with plain MSE (the arm most function-space diffusion work uses), for comparison. Validation uses the training
     loss; the CM loss on the validation draw is recorded for both (``history['val_cm']``). `device` as in
     `distributed.setup` (None: the CPU, or the local GPU of an NCCL group); the model comes back on the CPU.
+    ``prediction='xi'``: the network predicts the white draw (`WhiteOutput`); `lr` overrides ``cfg.lr``.
     """
     if loss not in ("cm", "mse"):
         raise ValueError(f"loss={loss!r}; expected 'cm' or 'mse'")
     ctx = distributed.setup(device)
     torch.set_num_threads(1)
     noise, schedule = forecast_noise(cfg), NoiseSchedule(cfg.diffusion_steps)
-    model = make_infdiff(cfg, splits.train.past.shape[-1])
+    torch.manual_seed(cfg.train_seed)  # the initial weights: the same for every arm and run, whatever ran before
+    model = make_infdiff(cfg, splits.train.past.shape[-1], prediction=prediction)
     tp, tf = _tensors(splits, "train")
     vp, vf = _tensors(splits, "val")
     g = torch.Generator().manual_seed(12345)  # a fixed validation draw of (window, t, eta)
@@ -167,9 +192,10 @@ def train_infdiff(cfg: ForecastConfig, splits: WindowSplits, workdir=None, loss:
         val_cm.append(float(cameron_martin_loss(e, veta, noise)))
         return val_cm[-1] if loss == "cm" else float(mse_loss(e, veta))
 
-    desc = "infdiff" if loss == "cm" else "infdiff_mse"
+    desc = ("infdiff" if loss == "cm" else "infdiff_mse") + ("_xi" if prediction == "xi" else "")
     info = _train(model, lambda m, p, f, gen, rows: diffusion_loss(m, p, f, noise, schedule, gen, loss, rows), val_fn,
-                  tp, tf, cfg.train_steps, cfg.batch_size, cfg.lr, cfg.val_every, cfg.train_seed, workdir, desc, ctx)
+                  tp, tf, cfg.train_steps, cfg.batch_size, cfg.lr if lr is None else lr, cfg.val_every,
+                  cfg.train_seed, workdir, desc, ctx)
     info["history"]["val_cm"] = val_cm[-len(info["history"]["val"]):]
     model.cpu().eval()
     return model, info
@@ -180,6 +206,7 @@ def train_lstm(cfg: ForecastConfig, splits: WindowSplits, workdir=None, device=N
     `device` as in `train_infdiff`)."""
     ctx = distributed.setup(device)
     torch.set_num_threads(1)
+    torch.manual_seed(cfg.train_seed)
     model = make_lstm(cfg, splits.train.past.shape[-1])
     tp, tf = _tensors(splits, "train")
     vp, vf = _tensors(splits, "val")
@@ -208,18 +235,16 @@ def train_forecasters(cfg: ForecastConfig, refresh: bool = False) -> dict:
         splits, _ = make_splits(cfg)
         t0 = time.perf_counter()
         lstm, lstm_info = train_lstm(cfg, splits, work)
-        lstm_s = time.perf_counter() - t0
+        train_s = {"lstm": time.perf_counter() - t0}
         save_state_dict(lstm, work / "lstm.pt")
-        t0 = time.perf_counter()
-        diff, diff_info = train_infdiff(cfg, splits, work, loss="cm")
-        diff_s = time.perf_counter() - t0
-        save_state_dict(diff, work / "infdiff.pt")
-        t0 = time.perf_counter()
-        diff_mse, mse_info = train_infdiff(cfg, splits, work, loss="mse")
-        mse_s = time.perf_counter() - t0
-        save_state_dict(diff_mse, work / "infdiff_mse.pt")
-        return {"infdiff_info": diff_info, "infdiff_mse_info": mse_info, "lstm_info": lstm_info,
-                "train_s": {"lstm": lstm_s, "infdiff": diff_s, "infdiff_mse": mse_s}}
+        out = {"lstm_info": lstm_info}
+        for arm, (loss, prediction) in ARMS.items():
+            t0 = time.perf_counter()
+            model, info = train_infdiff(cfg, splits, work, loss=loss, prediction=prediction, lr=arm_lr(cfg, arm))
+            train_s[ARM_KEYS[arm]] = time.perf_counter() - t0
+            save_state_dict(model, work / ARM_FILES[arm])
+            out[f"{ARM_KEYS[arm]}_info"] = info
+        return {**out, "train_s": train_s}
 
     return cached("conwip_forecasters", cfg, compute, refresh=refresh)
 
@@ -227,11 +252,13 @@ def train_forecasters(cfg: ForecastConfig, refresh: bool = False) -> dict:
 def load_forecasters(cfg: ForecastConfig, result: dict | None = None, arm: str = "cm"):
     """The trained (InfDiff, LSTM) networks of `train_forecasters(cfg)` (training them if not cached).
 
-    ``arm='cm'``: the paper's InfDiff (colored noise + CM loss); ``'mse'``: colored noise + MSE.
+    ``arm='cm'``: the paper's InfDiff (colored noise + CM loss, the network predicts eta); ``'cm-xi'``: the same
+    loss with the network predicting the white draw (eta_hat = L xi_hat); ``'mse'``: colored noise + MSE.
     """
+    if arm not in ARMS:
+        raise ValueError(f"arm={arm!r}; expected one of {sorted(ARMS)}")
     result = train_forecasters(cfg) if result is None else result
     d = Path(result["_dir"])
-    name = {"cm": "infdiff.pt", "mse": "infdiff_mse.pt"}[arm]
-    diff = load_state_dict(make_infdiff(cfg), d / name).eval()
+    diff = load_state_dict(make_infdiff(cfg, prediction=ARMS[arm][1]), d / ARM_FILES[arm]).eval()
     lstm = load_state_dict(make_lstm(cfg), d / "lstm.pt").eval()
     return diff, lstm
