@@ -256,6 +256,23 @@ def _p12_reading(study: dict, failure: str) -> dict:
             "succeed_below": float(np.mean(~fail[lo])) if lo.any() else float("nan")}
 
 
+def _protocol_readings(study: dict) -> dict:
+    """For the recorded study: the recorded evaluation protocol's paired differences CM - MSE of its shipped
+    policies ({'score' | 'success': {convention: interval}}, `pusht.protocol`); {} for a live study or without a
+    recorded protocol."""
+    from .protocol import paired_difference, recorded_protocol
+
+    if "summary" not in study:  # a live study: its own policies, not the shipped ones the protocol scored
+        return {}
+    rec = recorded_protocol()
+    if rec is None or CM_ARM not in rec["config"]["arms"] or MSE_ARM not in rec["config"]["arms"]:
+        return {}
+    ep = rec["episodes"]
+    return {what: {conv: paired_difference(ep[f"{CM_ARM}/{conv}/{key}"], ep[f"{MSE_ARM}/{conv}/{key}"])
+                   for conv in rec["config"]["conventions"]}
+            for what, key in (("score", "max_reward"), ("success", "success"))}
+
+
 def claims(study: dict) -> list[dict]:
     """Claim records (dicts for `report.record`) for every PushT claim the collected `study` can answer.
 
@@ -270,10 +287,11 @@ def claims(study: dict) -> list[dict]:
     S = study["sampler"]
     metric = lambda arm, key: arm_metric(study, arm, key)  # noqa: E731
 
+    paired = _protocol_readings(study)
     if has(MSE_ARM, CM_ARM):
         out.append(decide("P1", cm=metric(CM_ARM, "score"), mse=metric(MSE_ARM, "score"),
                           xi=metric(CM_XI_ARM, "score") if has(CM_XI_ARM) else None,
-                          protocol=f"{study['score_steps']}-step episodes, sampler {S}",
+                          protocol=f"{study['score_steps']}-step episodes, sampler {S}", paired=paired.get("score"),
                           seeds=_seeds_str(study, (CM_ARM, MSE_ARM, CM_XI_ARM))))
     alphas = [a for a in sorted(ALPHA_ARMS) if has(ALPHA_ARMS[a])]
     res = {a: metric(ALPHA_ARMS[a], "rev_mean") for a in alphas}
@@ -305,7 +323,8 @@ def claims(study: dict) -> list[dict]:
         k = study["score_steps"]
         cm_c, ms_c = _curve(study, CM_ARM), _curve(study, MSE_ARM)
         out.append(decide("P10", cm=metric(CM_ARM, "success_rate"), mse=metric(MSE_ARM, "success_rate"),
-                          area_cm=float(cm_c[:k].mean()), area_mse=float(ms_c[:k].mean()), steps=k, seeds=sd))
+                          area_cm=float(cm_c[:k].mean()), area_mse=float(ms_c[:k].mean()), steps=k,
+                          paired=paired.get("success"), seeds=sd))
         T = len(cm_c)
         edges = [0, 100, 200, 300, T] if T > 300 else [0, T // 3, 2 * T // 3, T]
         gains, ses = _window_gains(study, edges)
