@@ -10,16 +10,9 @@ import torch
 from bkediff_minimal.diffusion import q_sample
 from bkediff_minimal.experiments.artifacts import Checkpointer, save_state_dict
 from bkediff_minimal.losses import loss_by_name
-from bkediff_minimal.pusht.policy import (
-    ACTION_HIGH,
-    ACTION_LOW,
-    DiffusionPolicy,
-    MinMaxNormalizer,
-    PolicySpec,
-    PushTWindowDataset,
-    gather_windows,
-    window_indices,
-)
+from bkediff_minimal.pusht.normalizer import MinMaxNormalizer
+from bkediff_minimal.pusht.policy import DiffusionPolicy, PolicyWithInfo
+from bkediff_minimal.pusht.spec import ACTION_HIGH, ACTION_LOW, PolicySpec
 from bkediff_minimal.pusht.train import (
     PolicyTrainConfig,
     ema_decay,
@@ -27,6 +20,8 @@ from bkediff_minimal.pusht.train import (
     split_episodes,
     train_policy,
 )
+from bkediff_minimal.pusht.window_dataset import PushTWindowDataset
+from bkediff_minimal.pusht.windows import gather_windows, window_indices
 from bkediff_minimal.training import cosine_schedule
 
 TINY = dict(down_dims=(8, 16), diffusion_step_embed_dim=8, sampler="ddim", num_inference_steps=3)
@@ -235,9 +230,16 @@ def test_predict_action_shape_and_bounds():
     assert out["x0_hat"].shape == (3, 3, 16, 2) and out["drift"].shape == (2, 3)
     with pytest.raises(ValueError, match="obs_history"):
         policy.predict_action(np.zeros((3, 5)))
-    policy.return_info = True  # the evaluator's (actions, info) form, with the chain's inter-step drift
-    acts, info = policy(d["states"][:2])
+    acts, info = policy.predict_action_with_info(d["states"][:2])  # with the chain's inter-step drift
     assert acts.shape == (8, 2) and np.isfinite(info["drift_mean"]) and info["drift_mean"] >= 0
+    wrapped = policy.with_info()  # the evaluator's (actions, info) callable
+    assert isinstance(wrapped, PolicyWithInfo) and wrapped.spec is policy.spec
+    wrapped.reset(seed=3)
+    a1, i1 = wrapped(d["states"][:2])
+    policy.reset(seed=3)
+    a2, i2 = policy.predict_action_with_info(d["states"][:2])
+    np.testing.assert_array_equal(a1, a2)
+    assert i1 == i2 and isinstance(policy(d["states"][:2]), np.ndarray)
 
 
 def test_cli_trains_and_writes_a_loadable_policy(tmp_path, capsys):
@@ -329,3 +331,22 @@ def test_per_mode_error_sums_to_the_validation_mse():
     with torch.no_grad():
         direct = float(((policy.eps(xt, t, obs) - eta) ** 2).mean())
     assert r["mse"] == pytest.approx(direct, rel=1e-4)
+
+
+def test_train_config_takes_the_spec_fields_from_policy_spec():
+    import dataclasses
+    import json
+
+    from bkediff_minimal.pusht.train import SPEC_FIELDS
+
+    spec_fields = {f.name: f for f in dataclasses.fields(PolicySpec)}
+    cfg_fields = {f.name: f for f in dataclasses.fields(PolicyTrainConfig)}
+    assert set(SPEC_FIELDS) == set(spec_fields) - {"noise", "prediction", "meta"}
+    for name in SPEC_FIELDS:
+        assert cfg_fields[name].default == spec_fields[name].default, name
+    cfg = PolicyTrainConfig.for_profile("ci", arm="colored-cm-xi", nu=2.5, ddim_eta=1.0, clip_sample=2.0)
+    spec = cfg.policy_spec()
+    assert (spec.nu, spec.ddim_eta, spec.clip_sample, spec.noise, spec.prediction) == (2.5, 1.0, 2.0, "colored", "xi")
+    keys = set(json.loads(PolicyTrainConfig.for_profile("ci").to_json()))
+    assert not keys & {"nu", "ddim_eta", "clip_sample"} and {"pred_horizon", "sampler", "down_dims"} <= keys
+    assert {"nu", "ddim_eta", "clip_sample"} <= set(json.loads(cfg.to_json()))

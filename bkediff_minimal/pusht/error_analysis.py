@@ -30,8 +30,9 @@ from ..diffusion import ddim_timesteps, predict_x0, q_sample
 from ..experiments.config import ExperimentConfig
 from ..kernels import matern_gram, time_grid
 from ..paths import repo_root, results_root
-from .policy import DiffusionPolicy, PushTWindowDataset, load_policy
+from .policy import DiffusionPolicy, load_policy
 from .train import PolicyTrainConfig, load_demonstrations, split_episodes, validation_draw
+from .window_dataset import PushTWindowDataset
 
 
 def eigenbasis(pred_horizon: int, length_scale: float, nu: float = 1.5, variance: float = 1.0):

@@ -7,9 +7,9 @@ Pipeline, as Diffusion Policy's state notebook and ``train_diffusion_unet_lowdim
   history is the first ``obs_horizon`` = 2 states of the window and the target is the whole 16-step action chunk.
   Windows may start up to ``obs_horizon - 1`` steps before an episode and end ``action_horizon - 1`` steps after
   it; the missing steps are filled by repeating the first / last step (DP's ``SequenceSampler`` padding,
-  `window_indices`).
+  `pusht.windows`; the pairs in memory: `pusht.window_dataset.PushTWindowDataset`).
 * normalization: every observation and action dimension is mapped min-max to [-1, 1] with ranges fitted on the
-  training episodes (`MinMaxNormalizer`, DP's ``LinearNormalizer(mode='limits')``).
+  training episodes (`pusht.normalizer.MinMaxNormalizer`, DP's ``LinearNormalizer(mode='limits')``).
 * model: a `ConditionalUnet1D` predicts the noise of the 16 x 2 normalized action chunk, conditioned (FiLM) on the
   flattened 2 x 5 normalized observation history (global_cond_dim 10).
 * arms of the paper: the forward noise is white (standard DDPM) or Matérn-3/2 colored over the 16-step chunk
@@ -20,15 +20,15 @@ Pipeline, as Diffusion Policy's state notebook and ``train_diffusion_unet_lowdim
   are executed (the action aligned with the latest observation and the next 7), as DP does.
 
 A policy is saved as one flat state dict of tensors (network weights, normalizer ranges and the config as a UTF-8
-JSON byte tensor), so `DiffusionPolicy.load` reads it with ``torch.load(weights_only=True)`` through
+JSON byte tensor; the spec: `pusht.spec.PolicySpec`), so `DiffusionPolicy.load` reads it with ``torch.load(weights_only=True)`` through
 `bkediff_minimal.experiments.load_state_dict`, which raises a clear error on a shape mismatch.
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -40,234 +40,9 @@ from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample
 from ..errors import UserError, check_finite_array
 from ..experiments.artifacts import load_state_dict, read_state_file, save_state_dict
 from ..nets import ConditionalUnet1D
-from ..noise import ColoredNoise, GaussianNoise, WhiteNoise
 from ..training import LossFn, denoising_loss
-
-OBS_DIM = 5  # [agent_x, agent_y, block_x, block_y, block_angle]
-ACTION_DIM = 2  # commanded agent position
-ACTION_LOW, ACTION_HIGH = 0.0, 512.0  # the workspace (PushT's action space)
-OBS_LIMIT = 1.0e6  # |observation| beyond this (px; the arena is 512 wide) is refused: no PushT state is there
-
-NOISE_KINDS = ("white", "colored")
-SAMPLERS = ("ddpm", "ddim")
-PREDICTIONS = ("eta", "xi")  # what the network outputs: the (colored) noise itself, or its white draw
-
-
-# ------------------------------------------------------------------------------------------ normalizer
-class MinMaxNormalizer(nn.Module):
-    """Per-dimension affine map of [min, max] onto [-1, 1] (Diffusion Policy's ``LinearNormalizer``, 'limits').
-
-    A dimension whose range is below `range_eps` (constant in the data) is only centred: scale 1 there, as DP
-    does, so it never divides by ~0. Ranges are buffers, so they travel with the policy's state dict.
-    """
-
-    def __init__(self, dim: int, range_eps: float = 1e-4):
-        super().__init__()
-        self.dim, self.range_eps = int(dim), float(range_eps)
-        self.register_buffer("lo", torch.full((self.dim,), -1.0, dtype=torch.float32))
-        self.register_buffer("hi", torch.full((self.dim,), 1.0, dtype=torch.float32))
-
-    def fit(self, data) -> "MinMaxNormalizer":
-        x = torch.as_tensor(np.asarray(data), dtype=torch.float64).reshape(-1, self.dim)
-        if x.shape[0] == 0:
-            raise ValueError("cannot fit a normalizer on an empty array")
-        if not torch.isfinite(x).all():
-            raise ValueError("data for the normalizer contains NaN or inf")
-        self.lo.copy_(x.min(0).values.float())
-        self.hi.copy_(x.max(0).values.float())
-        return self
-
-    def _scale_offset(self):
-        rng = self.hi - self.lo
-        ok = rng >= self.range_eps
-        scale = torch.where(ok, 2.0 / torch.where(ok, rng, torch.ones_like(rng)), torch.ones_like(rng))
-        offset = torch.where(ok, -1.0 - scale * self.lo, -(self.hi + self.lo) / 2)
-        return scale, offset
-
-    def normalize(self, x):
-        x = torch.as_tensor(x, dtype=torch.float32)
-        if x.shape[-1] != self.dim:
-            raise ValueError(f"last axis must have size {self.dim}, got shape {tuple(x.shape)}")
-        scale, offset = self._scale_offset()
-        return x * scale + offset
-
-    def unnormalize(self, y):
-        y = torch.as_tensor(y, dtype=torch.float32)
-        if y.shape[-1] != self.dim:
-            raise ValueError(f"last axis must have size {self.dim}, got shape {tuple(y.shape)}")
-        scale, offset = self._scale_offset()
-        return (y - offset) / scale
-
-
-# --------------------------------------------------------------------------------------------- windows
-def window_indices(episode_ends, sequence_length: int, pad_before: int = 0, pad_after: int = 0) -> np.ndarray:
-    """Diffusion Policy's ``create_sample_indices``: one row per training window.
-
-    For an episode of length L occupying buffer rows [s, s + L), windows start at idx = -pad_before ..
-    L - sequence_length + pad_after (relative to the episode). Each row is (buffer_start, buffer_end,
-    sample_start, sample_end): rows buffer_start:buffer_end of the data fill positions sample_start:sample_end of
-    the window, and positions before / after are the first / last copied step repeated (`gather_windows`).
-    """
-    ends = np.asarray(episode_ends, dtype=np.int64)
-    if ends.ndim != 1 or len(ends) == 0 or np.any(np.diff(np.concatenate([[0], ends])) <= 0):
-        raise ValueError(f"episode_ends must be a non-empty, strictly increasing 1-D array of ends, got {ends!r}")
-    if sequence_length < 1 or pad_before < 0 or pad_after < 0:
-        raise ValueError(f"need sequence_length >= 1 and pads >= 0, got {sequence_length}, {pad_before}, {pad_after}")
-    rows = []
-    for i, end in enumerate(ends):
-        start = 0 if i == 0 else int(ends[i - 1])
-        L = int(end) - start
-        for idx in range(-pad_before, L - sequence_length + pad_after + 1):
-            b0 = max(idx, 0) + start
-            b1 = min(idx + sequence_length, L) + start
-            s0 = b0 - (idx + start)
-            s1 = sequence_length - ((idx + sequence_length + start) - b1)
-            rows.append((b0, b1, s0, s1))
-    return np.asarray(rows, dtype=np.int64).reshape(-1, 4)
-
-
-def gather_windows(data, indices: np.ndarray, sequence_length: int) -> np.ndarray:
-    """Windows (n, sequence_length, D) of `data` (N, D) for `indices` from `window_indices`, edge-padded."""
-    data = np.asarray(data)
-    out = np.empty((len(indices), sequence_length) + data.shape[1:], dtype=data.dtype)
-    for k, (b0, b1, s0, s1) in enumerate(indices):
-        seg = data[b0:b1]
-        out[k, s0:s1] = seg
-        out[k, :s0] = seg[0]
-        out[k, s1:] = seg[-1]
-    return out
-
-
-class PushTWindowDataset:
-    """All (observation history, action chunk) training pairs of a set of episodes, as tensors in memory.
-
-    Parameters
-    ----------
-    states (N, 5), actions (N, 2), episode_ends (E,): the demonstration buffer (DP's replay-buffer layout).
-    episodes : which episodes to use (indices into episode_ends; default all), e.g. a train / validation split.
-    obs_horizon, pred_horizon, action_horizon : 2, 16, 8 as in Diffusion Policy; windows are padded by
-        obs_horizon - 1 before and action_horizon - 1 after each episode.
-
-    ``obs`` is (n, obs_horizon, 5) and ``action`` (n, pred_horizon, 2), in env units; `normalized(obs_norm,
-    act_norm)` returns the same pairs mapped to [-1, 1].
-    """
-
-    def __init__(self, states, actions, episode_ends, episodes=None, obs_horizon: int = 2, pred_horizon: int = 16,
-                 action_horizon: int = 8):
-        states = np.asarray(states, dtype=np.float32)
-        actions = np.asarray(actions, dtype=np.float32)
-        ends = np.asarray(episode_ends, dtype=np.int64)
-        if states.ndim != 2 or states.shape[1] != OBS_DIM:
-            raise ValueError(f"states must have shape (N, {OBS_DIM}), got {states.shape}")
-        if actions.shape != (states.shape[0], ACTION_DIM):
-            raise ValueError(f"actions must have shape (N={states.shape[0]}, {ACTION_DIM}), got {actions.shape}")
-        if len(ends) == 0 or ends[-1] != states.shape[0]:
-            raise ValueError(f"episode_ends must end at N={states.shape[0]}, got {ends[-1:] if len(ends) else ends}")
-        if not 1 <= obs_horizon <= pred_horizon or not 1 <= action_horizon <= pred_horizon - obs_horizon + 1:
-            raise ValueError(f"need 1 <= obs_horizon <= pred_horizon and 1 <= action_horizon <= pred_horizon - "
-                             f"obs_horizon + 1; got {obs_horizon}, {pred_horizon}, {action_horizon}")
-        starts = np.concatenate([[0], ends[:-1]])
-        episodes = np.arange(len(ends)) if episodes is None else np.asarray(episodes, dtype=np.int64)
-        if episodes.size == 0 or episodes.min() < 0 or episodes.max() >= len(ends):
-            raise ValueError(f"episodes must be non-empty indices in [0, {len(ends) - 1}], got {episodes!r}")
-        # a compact buffer of the chosen episodes, then DP's windowing on it
-        sel = np.concatenate([np.arange(starts[e], ends[e]) for e in episodes])
-        sub_ends = np.cumsum([ends[e] - starts[e] for e in episodes])
-        self.episodes = episodes
-        self.obs_horizon, self.pred_horizon, self.action_horizon = obs_horizon, pred_horizon, action_horizon
-        self.indices = window_indices(sub_ends, pred_horizon, pad_before=obs_horizon - 1, pad_after=action_horizon - 1)
-        self.states, self.actions = states[sel], actions[sel]
-        self.obs = torch.from_numpy(gather_windows(self.states, self.indices, pred_horizon)[:, :obs_horizon].copy())
-        self.action = torch.from_numpy(gather_windows(self.actions, self.indices, pred_horizon))
-
-    def __len__(self) -> int:
-        return len(self.indices)
-
-    def __getitem__(self, i):
-        return self.obs[i], self.action[i]
-
-    def normalized(self, obs_norm: MinMaxNormalizer, act_norm: MinMaxNormalizer):
-        """(obs (n, obs_horizon, 5), action (n, pred_horizon, 2)) in [-1, 1]."""
-        return obs_norm.normalize(self.obs), act_norm.normalize(self.action)
-
-
-# ----------------------------------------------------------------------------------------------- policy
-@dataclass(frozen=True)
-class PolicySpec:
-    """What a trained policy needs besides its weights (saved with them as JSON).
-
-    noise : 'white' (standard DDPM) or 'colored' (Matérn-nu over the pred_horizon chunk on t_i = i/(t_p-1), with
-        `length_scale` and `variance`; the reverse sampler uses the same noise).
-    down_dims, diffusion_step_embed_dim, kernel_size : the ConditionalUnet1D.
-    num_train_timesteps : the squaredcos_cap_v2 schedule length (100, as DP).
-    sampler : 'ddpm' (all training steps) or 'ddim' with `num_inference_steps` and `ddim_eta` (0: deterministic,
-        the reverse noise enters only through x_T; 1: DDPM's posterior variance on the strided steps, a stochastic
-        sampler that draws the arm's reverse noise at every step, substitution III at a tenth of DDPM's cost).
-    clip_sample : x0_hat is clipped to [-clip_sample, clip_sample] in every reverse step (DP: 1.0).
-    prediction : 'eta' (default, the paper's literal parameterization: the network outputs the noise eta_hat) or
-        'xi' (the network outputs a white xi_hat and eta_hat = L xi_hat, a fixed linear output layer). By the
-        whitening identity ||L^{-1}(eta_hat - eta)||^2 = ||xi_hat - xi||^2 (eta = L xi), the Cameron-Martin loss
-        of the 'xi' parameterization is the plain MSE on xi: the same minimiser, but the output-space Hessian is
-        the identity instead of C^{-1} (condition number 1 instead of lambda_max / lambda_min ~ 1,700 for
-        t_p = 16, l = 0.3). With white noise both are the same model.
-    """
-
-    obs_horizon: int = 2
-    pred_horizon: int = 16
-    action_horizon: int = 8
-    noise: str = "white"
-    length_scale: float = 0.3
-    variance: float = 1.0
-    nu: float = 1.5
-    down_dims: tuple = (32, 64, 128)
-    diffusion_step_embed_dim: int = 32
-    kernel_size: int = 5
-    num_train_timesteps: int = 100
-    sampler: str = "ddpm"
-    num_inference_steps: int = 100
-    ddim_eta: float = 0.0
-    clip_sample: float = 1.0
-    prediction: str = "eta"
-    meta: dict = field(default_factory=dict)  # free plain data (e.g. the training config)
-
-    def __post_init__(self):
-        object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
-        if self.noise not in NOISE_KINDS:
-            raise ValueError(f"noise must be one of {NOISE_KINDS}, got {self.noise!r}")
-        if self.prediction not in PREDICTIONS:
-            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
-        if self.sampler not in SAMPLERS:
-            raise ValueError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
-        if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
-            raise ValueError(f"num_inference_steps must lie in [1, num_train_timesteps={self.num_train_timesteps}], "
-                             f"got {self.num_inference_steps}")
-        if not 0.0 <= self.ddim_eta <= 1.0:
-            raise ValueError(f"ddim_eta must lie in [0, 1], got {self.ddim_eta!r}")
-        if not 1 <= self.obs_horizon <= self.pred_horizon:
-            raise ValueError(f"obs_horizon must lie in [1, pred_horizon={self.pred_horizon}], got {self.obs_horizon}")
-        if not 1 <= self.action_horizon <= self.pred_horizon - self.obs_horizon + 1:
-            raise ValueError(f"action_horizon must lie in [1, pred_horizon - obs_horizon + 1 = "
-                             f"{self.pred_horizon - self.obs_horizon + 1}], got {self.action_horizon}")
-
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["down_dims"] = list(self.down_dims)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "PolicySpec":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown PolicySpec field(s) {sorted(unknown)}")
-        return cls(**d)
-
-
-def make_noise(spec: PolicySpec) -> GaussianNoise:
-    """The forward (and reverse) noise of an arm: `WhiteNoise` or `ColoredNoise` over the prediction horizon."""
-    if spec.noise == "white":
-        return WhiteNoise(spec.pred_horizon)
-    return ColoredNoise(spec.pred_horizon, length_scale=spec.length_scale, variance=spec.variance, nu=spec.nu)
+from .normalizer import MinMaxNormalizer
+from .spec import ACTION_DIM, OBS_DIM, OBS_LIMIT, SAMPLERS, PolicySpec, make_noise
 
 
 def _encode_json(d: dict) -> torch.Tensor:
@@ -300,7 +75,6 @@ class DiffusionPolicy(nn.Module):
         self.noise = make_noise(spec)
         self.schedule = NoiseSchedule(spec.num_train_timesteps)
         self._generator: torch.Generator | None = None
-        self.return_info = False  # forward returns (actions, info) when True (see `forward`)
 
     # ------------------------------------------------------------------ data plumbing
     def fit_normalizers(self, states, actions) -> "DiffusionPolicy":
@@ -430,20 +204,24 @@ class DiffusionPolicy(nn.Module):
                                  f"shape {tuple(obs.shape)}")
         return gen
 
-    def forward(self, obs_history, generator: torch.Generator | None = None, **kwargs):
-        """``policy(obs_history)``: `predict_action` (a policy callable for the evaluator).
-
-        With ``policy.return_info = True`` it returns ``(actions, info)`` instead, info holding the chunk's mean
-        inter-step drift of x0_hat along the reverse chain (kept per call by the evaluator).
-        """
-        if not self.return_info:
-            return self.predict_action(obs_history, generator=generator, **kwargs)
+    def predict_action_with_info(self, obs_history, generator: torch.Generator | None = None,
+                                 **kwargs) -> tuple[np.ndarray, dict[str, Any]]:
+        """`predict_action` and its diagnostics: ``(actions, info)``, info holding the chunk's mean inter-step
+        drift of x0_hat along the reverse chain, ``'drift_mean'`` (a float for one history, else (B,))."""
         _, single = self._obs_batch(obs_history)
         gen = self._generator_for(obs_history) if generator is None else generator
         out = self.sample(obs_history, generator=gen, return_chain=True, **kwargs)
         drift = out["drift"].mean(0)
         info = {"drift_mean": float(drift[0]) if single else drift}
         return (out["action"][0] if single else out["action"]), info
+
+    def with_info(self) -> "PolicyWithInfo":
+        """This policy as an evaluator callable that returns ``(actions, info)`` (`predict_action_with_info`)."""
+        return PolicyWithInfo(self)
+
+    def forward(self, obs_history, generator: torch.Generator | None = None, **kwargs) -> np.ndarray:
+        """``policy(obs_history)``: `predict_action` (a policy callable for the evaluator)."""
+        return self.predict_action(obs_history, generator=generator, **kwargs)
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike) -> Path:
@@ -493,12 +271,36 @@ class DiffusionPolicy(nn.Module):
                 f"{s.action_horizon}), sampler={s.sampler}({s.num_inference_steps})")
 
 
+class PolicyWithInfo:
+    """A `DiffusionPolicy` as an evaluator callable returning ``(actions, info)`` with the inter-step drift (for
+    diagnostics along rollouts): calls go to `DiffusionPolicy.predict_action_with_info`, and ``reset`` /
+    ``select`` (lockstep batches) and every other attribute to the policy."""
+
+    def __init__(self, policy: DiffusionPolicy):
+        self.policy = policy
+
+    def __call__(self, obs_history, generator: torch.Generator | None = None,
+                 **kwargs) -> tuple[np.ndarray, dict[str, Any]]:
+        return self.policy.predict_action_with_info(obs_history, generator=generator, **kwargs)
+
+    def reset(self, seed: int | Sequence[int] | None = None) -> None:
+        self.policy.reset(seed)
+
+    def select(self, rows: Sequence[int]) -> None:
+        self.policy.select(rows)
+
+    def __getattr__(self, name: str):
+        if name == "policy":  # not set yet (unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.policy, name)
+
+
 def load_policy(path: str | os.PathLike, sampler: str | None = None, num_inference_steps: int | None = None,
-                ddim_eta: float | None = None, return_info: bool = False) -> DiffusionPolicy:
+                ddim_eta: float | None = None, return_info: bool = False) -> DiffusionPolicy | PolicyWithInfo:
     """`DiffusionPolicy.load` with the inference sampler optionally changed (DDIM defaults to 10 steps).
 
-    `ddim_eta` sets the DDIM stochasticity (0 deterministic, 1 DDPM's variance); `return_info` makes the policy
-    return ``(actions, info)`` with the inter-step drift (for diagnostics along rollouts)."""
+    `ddim_eta` sets the DDIM stochasticity (0 deterministic, 1 DDPM's variance); with `return_info` the policy
+    comes as `PolicyWithInfo`, returning ``(actions, info)`` with the inter-step drift."""
     policy = DiffusionPolicy.load(path)
     if sampler is not None or num_inference_steps is not None or ddim_eta is not None:
         sampler = policy.spec.sampler if sampler is None else sampler
@@ -506,13 +308,10 @@ def load_policy(path: str | os.PathLike, sampler: str | None = None, num_inferen
             num_inference_steps = policy.spec.num_train_timesteps if sampler == "ddpm" else 10
         policy.spec = dataclasses.replace(policy.spec, sampler=sampler, num_inference_steps=int(num_inference_steps),
                                           ddim_eta=policy.spec.ddim_eta if ddim_eta is None else float(ddim_eta))
-    policy.return_info = bool(return_info)
-    return policy
+    return policy.with_info() if return_info else policy
 
 
 def policy_factory(path: str | os.PathLike, sampler: str | None = None, num_inference_steps: int | None = None,
                    ddim_eta: float | None = None, return_info: bool = False):
     """A picklable zero-argument factory of the saved policy at `path` (for `pusht.evaluate.evaluate`)."""
-    import functools
-
     return functools.partial(load_policy, str(path), sampler, num_inference_steps, ddim_eta, return_info)

@@ -25,6 +25,7 @@ losses are on different scales.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import json
 import math
@@ -45,7 +46,9 @@ from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
 from ..losses import loss_by_name, mse_loss
 from ..training import cosine_lr, draw_steps_and_noise, optimizer_step
-from .policy import DiffusionPolicy, PolicySpec, PushTWindowDataset
+from .policy import DiffusionPolicy
+from .spec import PolicySpec
+from .window_dataset import PushTWindowDataset
 
 ARM_RE = re.compile(r"^(white|colored)-(mse|cm|mixed)([0-9]*\.?[0-9]+)?(-xi)?$")
 STANDARD_ARMS = ("white-mse", "colored-mse", "colored-cm", "colored-mixed0.25", "colored-mixed0.5",
@@ -72,8 +75,18 @@ def parse_arm(arm: str, alpha: float = 0.5) -> dict:
                 prediction="xi" if xi else "eta")
 
 
+# The policy's fields a training run sets, taken from `PolicySpec` (names, types, defaults): the arm decides the noise
+# and the prediction, and `policy_spec` writes meta. Fields the recorded configs predate enter a config's JSON (its
+# cache key and recorded form) only when set away from their default, so recorded configs keep their keys.
+SPEC_FIELDS = tuple(f.name for f in dataclasses.fields(PolicySpec) if f.name not in ("noise", "prediction", "meta"))
+SPEC_FIELDS_SINCE_RECORDS = ("nu", "ddim_eta", "clip_sample")
+_SpecFields = dataclasses.make_dataclass(
+    "_SpecFields", [(f.name, f.type, dataclasses.field(default=f.default)) for f in dataclasses.fields(PolicySpec)
+                    if f.name in SPEC_FIELDS], frozen=True)
+
+
 @dataclass(frozen=True)
-class PolicyTrainConfig(ExperimentConfig):
+class PolicyTrainConfig(ExperimentConfig, _SpecFields):
     """One training run of a PushT diffusion policy (fields side by side per profile: `PolicyTrainConfig.table()`).
 
     Sizes: ``ci`` a 70k-parameter net for a few steps on 4 demonstrations (code paths only); ``book`` the
@@ -84,6 +97,9 @@ class PolicyTrainConfig(ExperimentConfig):
     The learning rate of ``book`` and ``full`` is 1e-3, not Diffusion Policy's 1e-4: the recipe sweep
     (`benchmarks/pusht_recipe_sweep.py`, docs/decisions/0001-pusht-recipe.md) found it better at every budget up to 1.2M
     samples for both the white-MSE and the xi-parameterized colored-CM arm.
+
+    The policy's fields (horizons, noise length scale / variance / nu, network sizes, schedule length, sampler,
+    DDIM eta, clipping) are `PolicySpec`'s own (`SPEC_FIELDS`, same names and defaults), passed on by `policy_spec`.
     """
 
     arm: str = "white-mse"
@@ -94,15 +110,6 @@ class PolicyTrainConfig(ExperimentConfig):
     n_val_episodes: int = 10  # held-out episodes for the validation loss (fixed split, independent of seed)
     n_val_windows: int = 1024  # validation pairs (a fixed subsample of the held-out windows)
     split_seed: int = 0
-    obs_horizon: int = 2
-    pred_horizon: int = 16
-    action_horizon: int = 8
-    length_scale: float = 0.3
-    variance: float = 1.0
-    down_dims: tuple = (32, 64, 128)
-    diffusion_step_embed_dim: int = 32
-    kernel_size: int = 5
-    num_train_timesteps: int = 100
     batch_size: int = 256
     steps: int = 1600
     lr: float = 1e-3  # not DP's 1e-4: at <= 2.4M samples 1e-3 trains faster (docs/decisions/0001-pusht-recipe.md)
@@ -111,8 +118,6 @@ class PolicyTrainConfig(ExperimentConfig):
     ema_power: float = 0.75
     ema_max: float = 0.9999
     checkpoint_every: int = 200
-    sampler: str = "ddpm"
-    num_inference_steps: int = 100
     SIZES: ClassVar[dict] = {
         "ci": dict(down_dims=(16, 32), diffusion_step_embed_dim=16, batch_size=32, steps=6, warmup_steps=2,
                    n_demos=4, n_val_episodes=2, n_val_windows=64, checkpoint_every=3, sampler="ddim",
@@ -140,14 +145,22 @@ class PolicyTrainConfig(ExperimentConfig):
     def arm_spec(self) -> dict:
         return parse_arm(self.arm, self.alpha)
 
+    def to_json(self) -> str:
+        d = self.to_dict()
+        for name in SPEC_FIELDS_SINCE_RECORDS:  # recorded configs predate these: written only when set
+            if d[name] == _SPEC_DEFAULTS[name]:
+                del d[name]
+        return json.dumps(d, sort_keys=True, default=str)
+
     def policy_spec(self) -> PolicySpec:
-        return PolicySpec(obs_horizon=self.obs_horizon, pred_horizon=self.pred_horizon,
-                          action_horizon=self.action_horizon, noise=self.arm_spec["noise"],
-                          length_scale=self.length_scale, variance=self.variance, down_dims=self.down_dims,
-                          diffusion_step_embed_dim=self.diffusion_step_embed_dim, kernel_size=self.kernel_size,
-                          num_train_timesteps=self.num_train_timesteps, sampler=self.sampler,
-                          num_inference_steps=self.num_inference_steps, prediction=self.arm_spec["prediction"],
-                          meta={"train_config": json.loads(self.to_json())})
+        """The spec of the policy this run trains: its `SPEC_FIELDS`, the arm's noise and prediction, and the
+        training config itself as meta."""
+        arm = self.arm_spec
+        return PolicySpec(**{name: getattr(self, name) for name in SPEC_FIELDS}, noise=arm["noise"],
+                          prediction=arm["prediction"], meta={"train_config": json.loads(self.to_json())})
+
+
+_SPEC_DEFAULTS = {f.name: f.default for f in dataclasses.fields(PolicySpec)}
 
 
 # ---------------------------------------------------------------------------------------------- pieces

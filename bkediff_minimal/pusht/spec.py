@@ -1,0 +1,95 @@
+"""What a trained PushT policy needs besides its weights (`PolicySpec`, saved with them as JSON), the state and
+action dimensions of the task, and the arm's noise (`make_noise`)."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from ..noise import ColoredNoise, GaussianNoise, WhiteNoise
+
+OBS_DIM = 5  # [agent_x, agent_y, block_x, block_y, block_angle]
+ACTION_DIM = 2  # commanded agent position
+ACTION_LOW, ACTION_HIGH = 0.0, 512.0  # the workspace (PushT's action space)
+OBS_LIMIT = 1.0e6  # |observation| beyond this (px; the arena is 512 wide) is refused: no PushT state is there
+
+NOISE_KINDS = ("white", "colored")
+SAMPLERS = ("ddpm", "ddim")
+PREDICTIONS = ("eta", "xi")  # what the network outputs: the (colored) noise itself, or its white draw
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """What a trained policy needs besides its weights (saved with them as JSON).
+
+    noise : 'white' (standard DDPM) or 'colored' (Matérn-nu over the pred_horizon chunk on t_i = i/(t_p-1), with
+        `length_scale` and `variance`; the reverse sampler uses the same noise).
+    down_dims, diffusion_step_embed_dim, kernel_size : the ConditionalUnet1D.
+    num_train_timesteps : the squaredcos_cap_v2 schedule length (100, as DP).
+    sampler : 'ddpm' (all training steps) or 'ddim' with `num_inference_steps` and `ddim_eta` (0: deterministic,
+        the reverse noise enters only through x_T; 1: DDPM's posterior variance on the strided steps, a stochastic
+        sampler that draws the arm's reverse noise at every step, substitution III at a tenth of DDPM's cost).
+    clip_sample : x0_hat is clipped to [-clip_sample, clip_sample] in every reverse step (DP: 1.0).
+    prediction : 'eta' (default, the paper's literal parameterization: the network outputs the noise eta_hat) or
+        'xi' (the network outputs a white xi_hat and eta_hat = L xi_hat, a fixed linear output layer). By the
+        whitening identity ||L^{-1}(eta_hat - eta)||^2 = ||xi_hat - xi||^2 (eta = L xi), the Cameron-Martin loss
+        of the 'xi' parameterization is the plain MSE on xi: the same minimiser, but the output-space Hessian is
+        the identity instead of C^{-1} (condition number 1 instead of lambda_max / lambda_min ~ 1,700 for
+        t_p = 16, l = 0.3). With white noise both are the same model.
+    """
+
+    obs_horizon: int = 2
+    pred_horizon: int = 16
+    action_horizon: int = 8
+    noise: str = "white"
+    length_scale: float = 0.3
+    variance: float = 1.0
+    nu: float = 1.5
+    down_dims: tuple = (32, 64, 128)
+    diffusion_step_embed_dim: int = 32
+    kernel_size: int = 5
+    num_train_timesteps: int = 100
+    sampler: str = "ddpm"
+    num_inference_steps: int = 100
+    ddim_eta: float = 0.0
+    clip_sample: float = 1.0
+    prediction: str = "eta"
+    meta: dict = field(default_factory=dict)  # free plain data (e.g. the training config)
+
+    def __post_init__(self):
+        object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
+        if self.noise not in NOISE_KINDS:
+            raise ValueError(f"noise must be one of {NOISE_KINDS}, got {self.noise!r}")
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
+        if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
+            raise ValueError(f"num_inference_steps must lie in [1, num_train_timesteps={self.num_train_timesteps}], "
+                             f"got {self.num_inference_steps}")
+        if not 0.0 <= self.ddim_eta <= 1.0:
+            raise ValueError(f"ddim_eta must lie in [0, 1], got {self.ddim_eta!r}")
+        if not 1 <= self.obs_horizon <= self.pred_horizon:
+            raise ValueError(f"obs_horizon must lie in [1, pred_horizon={self.pred_horizon}], got {self.obs_horizon}")
+        if not 1 <= self.action_horizon <= self.pred_horizon - self.obs_horizon + 1:
+            raise ValueError(f"action_horizon must lie in [1, pred_horizon - obs_horizon + 1 = "
+                             f"{self.pred_horizon - self.obs_horizon + 1}], got {self.action_horizon}")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["down_dims"] = list(self.down_dims)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PolicySpec":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown PolicySpec field(s) {sorted(unknown)}")
+        return cls(**d)
+
+
+def make_noise(spec: PolicySpec) -> GaussianNoise:
+    """The forward (and reverse) noise of an arm: `WhiteNoise` or `ColoredNoise` over the prediction horizon."""
+    if spec.noise == "white":
+        return WhiteNoise(spec.pred_horizon)
+    return ColoredNoise(spec.pred_horizon, length_scale=spec.length_scale, variance=spec.variance, nu=spec.nu)
