@@ -40,3 +40,26 @@ def test_line_figures():
     assert [len(f.axes) for f in figs] == [4, 1, 1]
     assert len(figs[0].axes[0].lines) == line.n_stations
     plt.close("all")
+
+
+def test_detector_figures_on_scores_with_a_known_bottleneck():
+    rng = np.random.default_rng(0)
+    n_runs, n_st = 8, 6
+    truth = np.full(n_runs, 1)
+    scores = rng.uniform(size=(n_runs, n_st))
+    scores[:, 1] += 1.0
+    study = {"main_truth": truth, "main_residual": scores, "main_mean_queue": scores,
+             "main_metrics": {"residual": {"p_at_1": 1.0}, "mean_queue": {"p_at_1": 1.0}}}
+    pos = np.repeat(np.arange(n_st), 2)
+    for norm in ("train", "run"):
+        study[f"pos_{norm}_residual"] = rng.uniform(size=(len(pos), n_st)) + np.eye(n_st)[pos]
+        study[f"pos_{norm}_position"] = pos
+    pm = {norm: {d: [{"p_at_1": 1.0}] * n_st for d in ("residual", "mean_queue")} for norm in ("train", "run")}
+    figs = [plots.detector_scores(study, ("residual", "mean_queue"), {"residual": "R"}),
+            plots.position_precision(pm, ("residual", "mean_queue"), {}), plots.position_heatmaps(study)]
+    assert [len(f.axes) for f in figs] == [2, 2, 3]
+    assert "S2 is the bottleneck" in figs[0]._suptitle.get_text()
+    # the heat map's rows are scaled to their maximum: the diagonal (true position) is 1 here
+    img = figs[2].axes[0].images[0].get_array()
+    np.testing.assert_allclose(np.diag(img), 1.0)
+    plt.close("all")

@@ -122,3 +122,70 @@ def shadow_prices(prices, title="Duals of the throughput LP: only the bottleneck
     ax.set_ylabel("shadow price (jobs per unit time)")
     ax.set_title(title)
     return fig
+
+
+def detector_scores(study: dict, detectors, labels: dict, seed: int = 0):
+    """Box plot (with the runs as jittered dots) of the per-station scores of each detector over the runs of the
+    paper's line (`study` from `bottleneck.run_detector_study`), its Precision@1 in the title."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(detectors), figsize=(4 * len(detectors), 3.4), squeeze=False)
+    rng = np.random.default_rng(seed)
+    for ax, d in zip(axes[0], detectors):
+        sc = study[f"main_{d}"]
+        n_st = sc.shape[1]
+        ax.boxplot([sc[:, k] for k in range(n_st)], tick_labels=[f"S{k + 1}" for k in range(n_st)],
+                   showfliers=False)
+        ax.scatter(np.repeat(np.arange(1, n_st + 1), len(sc)) + rng.uniform(-0.15, 0.15, sc.size), sc.T.ravel(),
+                   s=3, alpha=0.3, color="C0")
+        ax.set_title(f"{labels.get(d, d)} (P@1 {study['main_metrics'][d]['p_at_1']:.2f})", fontsize=10)
+    axes[0][0].set_ylabel("score per run")
+    fig.suptitle(f"Per-station scores over the runs of the paper's line; S{int(study['main_truth'][0]) + 1} is the "
+                 "bottleneck", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def position_precision(position_metrics: dict, detectors, labels: dict):
+    """Precision@1 of every detector against the true bottleneck position, with the networks' training statistics
+    and with each run's own (`position_metrics` of `run_detector_study`); the random level 1/n dotted."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 3.6), sharey=True)
+    n_pos = len(position_metrics["train"][detectors[0]])
+    pos = np.arange(n_pos)
+    for ax, norm in zip(axes, ("train", "run")):
+        for d in detectors:
+            ax.plot(pos + 1, [position_metrics[norm][d][b]["p_at_1"] for b in pos], marker="o", label=labels.get(d, d),
+                    lw=2.2 if d == "residual" else 1.1)
+        ax.axhline(1 / n_pos, color="k", ls=":", lw=1)
+        ax.set_xticks(pos + 1, [f"S{b + 1}" for b in pos])
+        ax.set_xlabel("true bottleneck position")
+        ax.set_title(f"normalized with {'the training line' if norm == 'train' else 'each run'}'s statistics",
+                     fontsize=10)
+    axes[0].set_ylabel("Precision@1")
+    axes[1].legend(fontsize=8, loc="center right")
+    fig.suptitle("Does the detector follow the bottleneck? (same networks, trained with the bottleneck at S2)",
+                 fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def position_heatmaps(study: dict, detector: str = "residual"):
+    """Mean score of each station scored (columns) per true bottleneck position (rows), each row divided by its
+    maximum, for both normalizations of the position study."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, norm in zip(axes, ("train", "run")):
+        sc, p = study[f"pos_{norm}_{detector}"], study[f"pos_{norm}_position"]
+        pos = np.arange(sc.shape[1])
+        m = np.array([sc[p == b].mean(0) for b in pos])
+        im = ax.imshow(m / m.max(1, keepdims=True), cmap="viridis", vmin=0, vmax=1)
+        ax.set_xticks(pos, [f"S{k + 1}" for k in pos])
+        ax.set_yticks(pos, [f"S{b + 1}" for b in pos])
+        ax.set_xlabel("station scored")
+        ax.set_ylabel("true bottleneck")
+        ax.set_title(f"mean {detector} / row max ({norm} stats)", fontsize=10)
+    fig.colorbar(im, ax=axes, shrink=0.8)
+    return fig
