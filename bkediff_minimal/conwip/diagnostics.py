@@ -32,3 +32,42 @@ def mode_errors(model, past_z: torch.Tensor, future_z: torch.Tensor, noise, sche
         err, ref = V.T @ e, V.T @ eta
         out.append((err.pow(2).mean((0, 2)) / ref.pow(2).mean((0, 2))).numpy())
     return np.array(out)
+
+
+def x0_amplification(schedule: NoiseSchedule) -> np.ndarray:
+    """sqrt((1 - abar_t) / abar_t) per step: the factor by which x0_hat = (x_t - sqrt(1 - abar_t) eta_hat) /
+    sqrt(abar_t) multiplies an error of the predicted noise (about 2000 at the last step of the squared-cosine
+    schedule with 100 steps, where beta is capped at 0.999 and abar ~ 2e-7)."""
+    ab = schedule.alphas_cumprod.double().numpy()
+    return np.sqrt((1 - ab) / ab)
+
+
+@torch.no_grad()
+def chain_errors(model, past_z: torch.Tensor, future_jobs: np.ndarray, splits, cfg, sampler: str = "ddpm",
+                 n_samples: int = 4, clip=None, seed: int = 0) -> dict:
+    """Per step of the reverse chain: the RMSE (jobs) of the x0 estimate against the true future, and the fraction
+    of the chain's state x_t, mapped back to jobs, outside the physical range [0, WIP cap] (+- half a job).
+
+    `past_z` (B, past, d), `future_jobs` (B, H, d); each window gets `n_samples` chains. `clip` as in
+    `forecast_eval.sample_paths`. Returns ``{'t', 'x0_rmse', 'outside', 'final_rmse'}`` (final: of the paths)."""
+    from ..diffusion import ddim_sample, ddpm_sample
+    from .forecast_eval import ClippedX0
+    from .forecasters import forecast_noise
+
+    noise, schedule = forecast_noise(cfg), NoiseSchedule(cfg.diffusion_steps)
+    m = model if clip is None else ClippedX0(model, schedule, *clip)
+    cond = past_z.flatten(1).repeat_interleave(n_samples, 0)
+    truth = np.repeat(future_jobs, n_samples, 0)
+    gen = torch.Generator().manual_seed(seed)
+    shape = (len(cond), cfg.horizon, past_z.shape[-1])
+    if sampler == "ddpm":
+        x, ch = ddpm_sample(m, shape, noise, schedule, cond=cond, generator=gen, return_chain=True)
+    else:
+        x, ch = ddim_sample(m, shape, noise, schedule, cond=cond, num_inference_steps=cfg.ddim_steps, eta=1.0,
+                            generator=gen, return_chain=True)
+    x0 = splits.denormalize(ch["x0_hat"].numpy())
+    xs = splits.denormalize(ch["x"].numpy())[1:]  # the state after each step
+    cap = cfg.line_config().wip_cap
+    return {"t": ch["t"].numpy(), "x0_rmse": np.sqrt(((x0 - truth[None]) ** 2).mean((1, 2, 3))),
+            "outside": ((xs < -0.5) | (xs > cap + 0.5)).mean((1, 2, 3)),
+            "final_rmse": float(np.sqrt(((splits.denormalize(x.numpy()) - truth) ** 2).mean()))}

@@ -32,7 +32,7 @@ from .forecasters import ARMS, _tensors, make_infdiff, make_lstm, make_splits, t
 
 SWEEPS = {
     "ci": dict(lrs=(1e-3, 3e-3), short=20, long=40, sizes=("small", "large")),
-    "full": dict(lrs=(3e-4, 1e-3, 3e-3), short=2_000, long=6_000, sizes=("small", "large")),
+    "full": dict(lrs=(1e-3, 3e-3), short=1_500, long=3_000, sizes=("small",)),
 }
 # network sizes: "small" is the book's (ForecastConfig's defaults), "large" doubles the widths
 SIZES = {"small": {}, "large": dict(down_dims=(32, 64), step_embed_dim=64, lstm_hidden=128)}
@@ -52,7 +52,7 @@ def _point_forecast(method: str, model, past_z, cfg, splits, clip, seed: int):
 def run_config(cfg: ForecastConfig, steps: int, size: str = "small") -> ForecastConfig:
     """The config of a sweep run: `cfg` with the run's budget and network size."""
     return dataclasses.replace(cfg, train_steps=steps, lstm_steps=steps, **SIZES[size],
-                               val_every=max(1, min(cfg.val_every * max(1, steps // 2000), steps)))
+                               val_every=max(1, min(cfg.val_every * max(1, steps // 1500), steps)))
 
 
 def train_run(cfg: ForecastConfig, method: str, lr: float, steps: int, size: str = "small") -> dict:
