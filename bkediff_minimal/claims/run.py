@@ -169,7 +169,7 @@ def _args(p: argparse.ArgumentParser) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     if args.recorded:
-        from ..pusht.study_report import rederive_recorded_claims
+        from ..pusht.study_record import rederive_recorded_claims  # pusht imports claims: not at module top
 
         ids = rederive_recorded_claims()
         print(f"re-derived {len(ids)} claims of results/{args.recorded}/claims/: {', '.join(ids)}")

@@ -26,11 +26,17 @@ from typing import ClassVar, Sequence
 import numpy as np
 import torch
 
-from ..diffusion import ddim_timesteps, predict_x0, q_sample
+from ..diffusion import NoiseSchedule, ddim_timesteps, predict_x0, q_sample
+from ..experiments.artifacts import cached
+from ..experiments.canary import experiment as recorded_experiment, record as record_canary
 from ..experiments.config import ExperimentConfig
+from ..experiments.recorded import status, write_provenance
 from ..kernels import matern_gram, time_grid
 from ..paths import repo_root, results_root
+from .evaluate import PushTEvalConfig, evaluate
 from .policy import DiffusionPolicy, load_policy
+from .study import parse_sampler
+from .study_record import recorded_study
 from .train import PolicyTrainConfig, load_demonstrations, split_episodes, validation_draw
 from .window_dataset import PushTWindowDataset
 
@@ -193,10 +199,6 @@ def switch_study(cfg: SwitchStudyConfig, weights_dir: str | Path | None = None) 
     Returns {'runs': [{'order': 'a->b' | 'b->a', 'early', 'late', 'switch_t', 'score', 'success_rate',
     'max_reward' (n_episodes,)}], 'config'}. `weights_dir` defaults to the recorded study's weights.
     """
-    from ..experiments.artifacts import cached
-    from .evaluate import PushTEvalConfig, evaluate
-    from .study import parse_sampler
-
     wdir = Path(weights_dir) if weights_dir is not None else results_root() / "pusht" / "weights"
     paths = {a: wdir / f"{a}.pt" for a in (cfg.arm_a, cfg.arm_b)}
     for a, p in paths.items():
@@ -231,9 +233,6 @@ SWITCH_EXPERIMENT = "pusht_switch"
 def record_switch_study(cfg: SwitchStudyConfig, profile: str = "full") -> Path:
     """Run `switch_study(cfg)` and write ``results/pusht_switch/`` (runs.json with per-episode rewards, provenance
     naming the weight files' hashes); returns the folder."""
-    from ..experiments.canary import experiment as recorded_experiment, record as record_canary
-    from ..experiments.recorded import write_provenance
-
     res = switch_study(cfg)
     out = results_root() / SWITCH_EXPERIMENT
     out.mkdir(parents=True, exist_ok=True)
@@ -256,8 +255,6 @@ def recorded_switch_study() -> dict | None:
     """The recorded switch study as `switch_study` returns it, plus 'standing' (`experiments.recorded.status`:
     current, verified by its canary, or stale) and 'stale' (not current nor verified, or the shipped weights
     changed since), or None if none is recorded."""
-    from ..experiments.recorded import status
-
     p = results_root() / SWITCH_EXPERIMENT / "runs.json"
     if not p.exists():
         return None
@@ -283,8 +280,6 @@ def paired_difference(a, b) -> tuple[float, float]:
 
 def pure_rewards(arm: str, recorded: dict | None = None) -> np.ndarray:
     """Per-episode max reward of the shipped weights of `arm` in the recorded study (the same seeds as `evaluate`)."""
-    from .study_report import recorded_study
-
     rec = recorded_study() if recorded is None else recorded
     if rec is None or arm not in rec["weights"]:
         raise FileNotFoundError(f"no recorded PushT study with shipped weights for arm {arm!r}")
@@ -298,9 +293,6 @@ def switch_table(res: dict, recorded: dict | None = None, num_inference_steps: i
     sampler steps given to the early denoiser ('n_early'), score, success rate, and the paired difference (mean,
     s.e.) to each pure arm alone, 'vs' = {arm: (d, se)}; 'diff_vs_late' / 'diff_se' repeat the one to the late arm.
     Differences are NaN when the switch study's protocol is not the recorded study's (the ci profile)."""
-    from ..diffusion import NoiseSchedule
-    from .study_report import recorded_study
-
     cfg = res["config"]
     rec = recorded_study() if recorded is None else recorded
     steps = ddim_timesteps(NoiseSchedule(100), num_inference_steps)

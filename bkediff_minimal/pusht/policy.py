@@ -19,9 +19,10 @@ Pipeline, as Diffusion Policy's state notebook and ``train_diffusion_unet_lowdim
   ``clip_sample=True``; the chunk is unnormalized and actions ``[obs_horizon - 1, obs_horizon - 1 + action_horizon)``
   are executed (the action aligned with the latest observation and the next 7), as DP does.
 
-A policy is saved as one flat state dict of tensors (network weights, normalizer ranges and the config as a UTF-8
-JSON byte tensor; the spec: `pusht.spec.PolicySpec`), so `DiffusionPolicy.load` reads it with ``torch.load(weights_only=True)`` through
-`bkediff_minimal.experiments.load_state_dict`, which raises a clear error on a shape mismatch.
+A policy is saved as one flat state dict of tensors (network weights, normalizer ranges and the spec,
+`pusht.spec.PolicySpec`, as a UTF-8 JSON byte tensor), so `DiffusionPolicy.load` reads it with
+``torch.load(weights_only=True)`` through `bkediff_minimal.experiments.load_state_dict`, which raises a clear error
+on a shape mismatch.
 """
 from __future__ import annotations
 

@@ -298,7 +298,7 @@ def _study_run(args: argparse.Namespace) -> int:
             print(f"{row['unit']:24s} {row['state']:8s} {'' if row['step'] is None else 'step ' + str(row['step'])}")
         return 0
     if args.record:
-        from .study_report import record
+        from .study_record import record
 
         print(record(cfg, root, profile))
         return 0
@@ -338,7 +338,7 @@ def _study_run(args: argparse.Namespace) -> int:
             print(f"worker exit codes {codes}")
             return max(codes)
     if not args.no_record and all(r["state"] == "done" for r in plan_status(cfg, root)):
-        from .study_report import record
+        from .study_record import record
 
         print(record(cfg, root, profile))
     return 0
