@@ -1,7 +1,6 @@
 """The PushT study: unit pipeline, plan runner with locks, summaries, claims and the recorded result."""
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 
@@ -9,6 +8,7 @@ import numpy as np
 import pytest
 
 from bkediff_minimal import report
+from bkediff_minimal.experiments import jobs
 from bkediff_minimal.pusht import study, study_report
 from bkediff_minimal.pusht.evaluate import PushTEvalConfig, evaluate
 from bkediff_minimal.pusht.policy import DiffusionPolicy, policy_factory
@@ -58,17 +58,41 @@ def test_episode_metrics_truncates_to_protocol():
 
 def test_claim_lock(tmp_path):
     w = tmp_path / "unit"
-    assert study._claim(w)
-    assert not study._claim(w)  # held by this (live) process
-    study._release(w)
-    assert study._claim(w)
-    # a lock left by a process that is gone is taken over
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
-    owner = json.loads((w / "lock" / "owner.json").read_text())
-    owner["pid"] = int(dead.stdout)
-    (w / "lock" / "owner.json").write_text(json.dumps(owner))
-    assert study._claim(w)
-    study._release(w)
+    lock = jobs.try_claim(w)
+    assert lock is not None and jobs.is_claimed(w)
+    assert jobs.try_claim(w) is None  # held (another lock object on the same folder)
+    lock.release()
+    assert not jobs.is_claimed(w)
+    # a claim dies with its process: a holder that is killed leaves the folder free
+    code = ("import sys, time; from bkediff_minimal.experiments import jobs; "
+            "lock = jobs.try_claim(sys.argv[1]); print('held', flush=True); time.sleep(60)")
+    p = subprocess.Popen([sys.executable, "-c", code, str(w)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "held"
+        assert jobs.try_claim(w) is None and jobs.is_claimed(w)
+    finally:
+        p.kill()
+        p.wait()
+    lock = jobs.try_claim(w)
+    assert lock is not None
+    lock.release()
+
+
+def test_run_claimed_skips_done_and_held_items(tmp_path):
+    folders = {k: tmp_path / k for k in "abcd"}
+    folders["a"].mkdir()
+    (folders["a"] / "done").write_text("")
+    held = jobs.try_claim(folders["b"])
+    seen = []
+
+    def run(item, folder, left):
+        seen.append((item, left))
+        return item != "d"  # d: out of time, stop
+
+    n = jobs.run_claimed("abcd", folders.__getitem__, lambda f: (f / "done").exists(), run, max_wall_s=100.0)
+    held.release()
+    assert n == 1 and [i for i, _ in seen] == ["c", "d"] and all(0 < left <= 100 for _, left in seen)
+    assert not any(jobs.is_claimed(f) for f in folders.values())  # every claim released
 
 
 @pytest.fixture(scope="module")

@@ -10,10 +10,11 @@ residuals along the headline sampler's rollouts (`diagnostics.episode_residuals`
     diag.npz / diag.json      per-call residuals and per-episode means, AUROC of residual vs failure
     done                      marker (with the source hash of the modules that produced the unit)
 
-`run_plan` works through the config's plan in order; several processes may share one plan (a unit is claimed by
-an atomic lock folder; a lock whose process is gone is taken over), so ``--jobs 2`` uses both cores. `collect`
-summarizes the finished units and `record` writes the recorded result under ``results/pusht/`` (summary, traces,
-the best seed's weights of the white-MSE and colored-CM arms, provenance, claim records). Rollouts run
+The plan and its config are `study_plan`. `run_plan` works through the plan in order; several processes may share
+one plan (a unit is claimed by a file lock in its folder, `experiments.jobs`), so ``--jobs 2`` uses both cores.
+`study_stats.collect` summarizes the finished units and `study_record.record` writes the recorded result under
+``results/pusht/`` (summary, traces, the best seed's weights of the white-MSE and colored-CM arms, provenance,
+claim records). Rollouts run
 ``max_steps`` (400) steps; the score of the paper's protocol is the max reward over the first ``score_steps``
 (300): the first 300 steps of a 400-step rollout are the 300-step rollout, so one run gives both (P11).
 
@@ -26,151 +27,52 @@ from __future__ import annotations
 
 import json
 import os
-import re
-import shutil
 import socket
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, ClassVar
+from typing import Any, Callable
 
 import numpy as np
 
 from ..experiments.artifacts import atomic_write_text, source_hash
-from ..experiments.config import ExperimentConfig
-from ..paths import artifact_root
-
-EXPERIMENT = "pusht"
-MIXED_ALPHAS = (0.15, 0.25, 0.5, 0.75, 0.85)
-# Priority order: the comparisons the claims need first, so an interrupted study has the most informative units.
-FULL_PLAN = (
-    "white-mse:0", "colored-cm:0", "colored-cm-xi:0", "colored-mse:0", "colored-mixed0.5:0",
-    "white-mse:1", "colored-cm:1", "colored-mixed0.15:0", "colored-mixed0.25:0", "colored-mixed0.75:0",
-    "colored-mixed0.85:0", "white-mse:2", "colored-cm:2", "colored-cm-xi:1", "colored-cm-xi:2",
+from ..experiments.flops import count_flops, matmul_peak_gflops
+from ..experiments.jobs import is_claimed, run_claimed
+from .study_plan import (
+    EXPERIMENT,
+    FULL_PLAN,
+    MIXED_ALPHAS,
+    PAPER_PLAN,
+    PushTStudyConfig,
+    parse_sampler,
+    parse_unit,
+    study_root,
+    unit_name,
 )
-PAPER_PLAN = tuple(f"{a}:{s}" for s in range(5) for a in
-                   ("white-mse", "colored-cm", "colored-cm-xi", "colored-mse",
-                    *(f"colored-mixed{a}" for a in MIXED_ALPHAS)))
-SAMPLER_RE = re.compile(r"^(ddpm|ddim)(\d+)(?:-eta([0-9.]+))?$")
 
-
-def parse_sampler(name: str) -> dict:
-    """``'ddpm100'`` / ``'ddim10'`` / ``'ddim10-eta1'`` -> dict(sampler, num_inference_steps, ddim_eta)."""
-    m = SAMPLER_RE.match(str(name))
-    if not m:
-        raise ValueError(f"sampler={name!r} is not 'ddpm<steps>', 'ddim<steps>' or 'ddim<steps>-eta<eta>' "
-                         "(e.g. 'ddpm100', 'ddim10', 'ddim10-eta1')")
-    kind, n, eta = m.group(1), int(m.group(2)), float(m.group(3) or 0.0)
-    if kind == "ddpm" and eta:
-        raise ValueError(f"sampler={name!r}: eta applies to ddim only")
-    if not 0.0 <= eta <= 1.0:
-        raise ValueError(f"sampler={name!r}: eta must lie in [0, 1]")
-    return dict(sampler=kind, num_inference_steps=n, ddim_eta=eta)
-
-
-def parse_unit(unit: str) -> tuple[str, int]:
-    """``'colored-cm:1'`` -> ('colored-cm', 1)."""
-    from .train import parse_arm
-
-    arm, _, seed = str(unit).partition(":")
-    if not seed.isdigit():
-        raise ValueError(f"unit={unit!r} is not '<arm>:<seed>' (e.g. 'colored-cm:0')")
-    parse_arm(arm)
-    return arm, int(seed)
-
-
-@dataclass(frozen=True)
-class PushTStudyConfig(ExperimentConfig):
-    """Which arms and seeds, how each is trained (`train_profile` of `PolicyTrainConfig`) and evaluated.
-
-    ``full`` is the recorded study (3 seeds of white-MSE and colored-CM, the others 1 seed, 2.4M samples each);
-    ``book`` the live run of the book (white-MSE and colored-CM, 1 seed, a few minutes each); ``ci`` code paths
-    only; ``paper`` every arm with 5 seeds at the paper's network size (a GPU's work).
-    """
-
-    plan: tuple = FULL_PLAN
-    train_profile: str = "full"
-    n_episodes: int = 50
-    max_steps: int = 400
-    score_steps: int = 300
-    samplers: tuple = ("ddim10-eta1", "ddim10")  # the first is the headline (and the diagnosed one)
-    residual_steps: tuple = (10, 50)
-    residual_probes: int = 4
-    residual_seed: int = 0
-    eval_batch_size: int = 1  # episodes stepped in lockstep (1: one by one, as the recorded study ran)
-    SIZES: ClassVar[dict] = {
-        "ci": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="ci", n_episodes=2, max_steps=24,
-                   score_steps=16, samplers=("ddim3-eta1", "ddim3"), residual_steps=(10,), residual_probes=1),
-        "book": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="book", eval_batch_size=50),
-        "full": {},
-        "paper": dict(plan=PAPER_PLAN, train_profile="paper", samplers=("ddpm100", "ddim10")),
-    }
-
-    def __post_init__(self):
-        object.__setattr__(self, "plan", tuple(self.plan))
-        object.__setattr__(self, "samplers", tuple(self.samplers))
-        object.__setattr__(self, "residual_steps", tuple(int(s) for s in self.residual_steps))
-        for u in self.plan:
-            parse_unit(u)
-        if not self.samplers:
-            raise ValueError("samplers must name at least one sampler, e.g. ('ddim10-eta1',)")
-        for s in self.samplers:
-            parse_sampler(s)
-        if not 1 <= self.score_steps <= self.max_steps:
-            raise ValueError(f"score_steps must lie in [1, max_steps={self.max_steps}], got {self.score_steps}")
-        if self.n_episodes < 1 or self.residual_probes < 0:
-            raise ValueError(f"need n_episodes >= 1 and residual_probes >= 0, got {self.n_episodes}, "
-                             f"{self.residual_probes}")
-
-    @property
-    def arms(self) -> list[str]:
-        return list(dict.fromkeys(parse_unit(u)[0] for u in self.plan))
-
-    def train_config(self, arm: str, seed: int):
-        from .train import PolicyTrainConfig
-
-        return PolicyTrainConfig.for_profile(self.train_profile, arm=arm, seed=seed)
-
-
-def study_root(profile: str) -> Path:
-    return artifact_root() / "pusht_study" / profile
-
-
-def unit_name(arm: str, seed: int) -> str:
-    return f"{arm}-s{seed}"
+# torch and the training / evaluation modules are imported inside the functions that run a unit: the plan, the
+# status command and the readers of the recorded study load without them.
+__all__ = ["EXPERIMENT", "FULL_PLAN", "MIXED_ALPHAS", "PAPER_PLAN", "PLACEMENTS", "PushTStudyConfig", "Worker",
+           "episode_metrics", "load_unit", "matmul_peak_gflops", "parse_sampler", "parse_unit", "placement",
+           "plan_status", "run_plan", "run_plan_across", "run_unit", "run_unit_cached", "study_root",
+           "training_flops_per_sample", "unit_command", "unit_name", "unit_source_hash"]
 
 
 # ------------------------------------------------------------------------------------------- machine
-def matmul_peak_gflops(n: int = 1024, repeats: int = 5) -> float:
-    """Float32 matmul peak of this process's torch threads (best of `repeats`), GFLOPS (2 n^3 per product)."""
-    import torch
-
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - t0)
-    return 2 * n ** 3 / best / 1e9
-
-
 def training_flops_per_sample(policy, batch: int = 16) -> float:
-    """FLOPs of one training sample, forward and backward (matmuls and convolutions, `FlopCounterMode`)."""
+    """FLOPs of one training sample of `policy`, forward and backward (matmuls and convolutions, `count_flops`)."""
     import torch
-    from torch.utils.flop_counter import FlopCounterMode
 
-    spec = policy.spec
-    model = policy.model
+    spec, model = policy.spec, policy.model
     x = torch.randn(batch, spec.pred_horizon, 2)
     t = torch.randint(0, spec.num_train_timesteps, (batch,))
     c = torch.randn(batch, spec.obs_horizon, 5)
-    with FlopCounterMode(display=False) as fc:
-        ((policy.noise_from_output(model(x, t, policy.condition(c))) - x) ** 2).mean().backward()
+    flops = count_flops(lambda: ((policy.noise_from_output(model(x, t, policy.condition(c))) - x) ** 2).mean()
+                        .backward())
     model.zero_grad(set_to_none=True)
-    return fc.get_total_flops() / batch
+    return flops / batch
 
 
 # ---------------------------------------------------------------------------------------------- unit
@@ -363,84 +265,34 @@ def run_unit_cached(cfg: PushTStudyConfig, arm: str, seed: int, show_progress: b
 
 
 # -------------------------------------------------------------------------------------------- plan
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _boot_id() -> str:
-    try:
-        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
-    except OSError:
-        return ""
-
-
-def _claim(work: Path) -> bool:
-    """Atomically claim a unit folder (a ``lock`` folder with our pid); take over a lock whose owner is gone."""
-    work.mkdir(parents=True, exist_ok=True)
-    lock = work / "lock"
-    me = {"pid": os.getpid(), "host": socket.gethostname(), "boot": _boot_id()}
-    for _ in range(2):
-        try:
-            lock.mkdir()
-            (lock / "owner.json").write_text(json.dumps(me))
-            return True
-        except FileExistsError:
-            try:
-                owner = json.loads((lock / "owner.json").read_text())
-            except (OSError, ValueError):
-                owner = {}
-            stale = (owner.get("host") == me["host"] and
-                     (owner.get("boot") != me["boot"] or not _pid_alive(int(owner.get("pid", -1)))))
-            if not stale:
-                return False
-            shutil.rmtree(lock, ignore_errors=True)
-    return False
-
-
-def _release(work: Path) -> None:
-    shutil.rmtree(work / "lock", ignore_errors=True)
-
-
 def run_plan(cfg: PushTStudyConfig, root: str | Path, log: Callable[[str], None] = print,
              max_wall_s: float | None = None, device: str | None = None) -> int:
-    """Work through `cfg.plan` in order, skipping finished units and units another process holds.
+    """Work through `cfg.plan` in order, skipping finished units and units another process holds
+    (`experiments.jobs.run_claimed`).
 
     Returns the number of units this call finished. `max_wall_s` bounds the whole call (training checkpoints).
     `device`: where the units train (None: the CPU).
     """
     from .train import load_demonstrations
 
-    root = Path(root)
     data = load_demonstrations(cfg.train_config(*parse_unit(cfg.plan[0])).dataset)
-    t0 = time.perf_counter()
-    n = 0
-    for u in cfg.plan:
-        arm, seed = parse_unit(u)
-        work = root / unit_name(arm, seed)
-        if (work / "done").exists() or not _claim(work):
-            continue
-        try:
-            left = None if max_wall_s is None else max_wall_s - (time.perf_counter() - t0)
-            if left is not None and left <= 0:
-                break
-            log(f"[{time.strftime('%H:%M:%S')}] unit {u}: start (pid {os.getpid()})")
-            r = run_unit(cfg, arm, seed, work, data=data, log=log, max_wall_s=left, device=device)
-            if r is None:
-                log(f"unit {u}: out of time, checkpoint kept")
-                break
-            ev = r["eval"][cfg.samplers[0]]
-            log(f"[{time.strftime('%H:%M:%S')}] unit {u}: done, score {ev['score']:.3f}, success "
-                f"{ev['success_rate']:.2f}, train {r['train']['wall_s']:.0f} s")
-            n += 1
-        finally:
-            _release(work)
-    return n
+
+    def run(u: str, work: Path, left: float | None) -> bool:
+        log(f"[{time.strftime('%H:%M:%S')}] unit {u}: start (pid {os.getpid()})")
+        r = run_unit(cfg, *parse_unit(u), work, data=data, log=log, max_wall_s=left, device=device)
+        if r is None:
+            log(f"unit {u}: out of time, checkpoint kept")
+            return False
+        ev = r["eval"][cfg.samplers[0]]
+        log(f"[{time.strftime('%H:%M:%S')}] unit {u}: done, score {ev['score']:.3f}, success "
+            f"{ev['success_rate']:.2f}, train {r['train']['wall_s']:.0f} s")
+        return True
+
+    return run_claimed(cfg.plan, lambda u: Path(root) / unit_name(*parse_unit(u)), _unit_done, run, max_wall_s)
+
+
+def _unit_done(work: Path) -> bool:
+    return (work / "done").exists()
 
 
 # ------------------------------------------------------------------------------------------ devices
@@ -496,32 +348,21 @@ def unit_command(profile: str, root: str | Path, unit: str, worker: Worker,
 def run_plan_across(cfg: PushTStudyConfig, root: str | Path, profile: str, worker: Worker,
                     log: Callable[[str], None] = print, max_wall_s: float | None = None) -> int:
     """`run_plan` with each unit trained data parallel over `worker.nproc` processes (`unit_command`), one unit at a
-    time; this process holds the unit's lock while its job runs. Returns the number of units finished."""
-    root = Path(root)
-    t0 = time.perf_counter()
-    n = 0
-    for u in cfg.plan:
-        arm, seed = parse_unit(u)
-        work = root / unit_name(arm, seed)
-        if (work / "done").exists() or not _claim(work):
-            continue
-        try:
-            left = None if max_wall_s is None else max_wall_s - (time.perf_counter() - t0)
-            if left is not None and left <= 0:
-                break
-            cmd = unit_command(profile, root, u, worker, None if left is None else left / 60)
-            log(f"[{time.strftime('%H:%M:%S')}] unit {u}: start on {worker.nproc} x {worker.device}")
-            rc = subprocess.run(cmd, env={**os.environ, **worker.env}).returncode
-            if rc != 0:
-                raise RuntimeError(f"unit {u}: {' '.join(cmd)} exited with {rc}")
-            if not (work / "done").exists():
-                log(f"unit {u}: out of time, checkpoint kept")
-                break
-            log(f"[{time.strftime('%H:%M:%S')}] unit {u}: done")
-            n += 1
-        finally:
-            _release(work)
-    return n
+    time; this process holds the unit's claim while its job runs. Returns the number of units finished."""
+
+    def run(u: str, work: Path, left: float | None) -> bool:
+        cmd = unit_command(profile, root, u, worker, None if left is None else left / 60)
+        log(f"[{time.strftime('%H:%M:%S')}] unit {u}: start on {worker.nproc} x {worker.device}")
+        rc = subprocess.run(cmd, env={**os.environ, **worker.env}).returncode
+        if rc != 0:
+            raise RuntimeError(f"unit {u}: {' '.join(cmd)} exited with {rc}")
+        if not _unit_done(work):
+            log(f"unit {u}: out of time, checkpoint kept")
+            return False
+        log(f"[{time.strftime('%H:%M:%S')}] unit {u}: done")
+        return True
+
+    return run_claimed(cfg.plan, lambda u: Path(root) / unit_name(*parse_unit(u)), _unit_done, run, max_wall_s)
 
 
 def plan_status(cfg: PushTStudyConfig, root: str | Path) -> list[dict]:
@@ -533,7 +374,7 @@ def plan_status(cfg: PushTStudyConfig, root: str | Path) -> list[dict]:
     for u in cfg.plan:
         arm, seed = parse_unit(u)
         w = root / unit_name(arm, seed)
-        state = ("done" if (w / "done").exists() else "running" if (w / "lock").exists()
+        state = ("done" if (w / "done").exists() else "running" if is_claimed(w)
                  else "started" if (w / "ckpt.pt").exists() else "todo")
         step = None
         if (w / "ckpt.pt").exists() and state != "done":

@@ -1,0 +1,119 @@
+"""The plan of the PushT study: which (arm, seed) units, how each is trained and evaluated (`PushTStudyConfig`), the
+unit and sampler names, and where the units' folders live. Loads without torch (the study's status command and
+the readers of the recorded study need only the plan).
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, ClassVar
+
+from ..experiments.config import ExperimentConfig
+from ..paths import artifact_root
+
+if TYPE_CHECKING:
+    from .train import PolicyTrainConfig
+
+EXPERIMENT = "pusht"
+MIXED_ALPHAS = (0.15, 0.25, 0.5, 0.75, 0.85)
+# Priority order: the comparisons the claims need first, so an interrupted study has the most informative units.
+FULL_PLAN = (
+    "white-mse:0", "colored-cm:0", "colored-cm-xi:0", "colored-mse:0", "colored-mixed0.5:0",
+    "white-mse:1", "colored-cm:1", "colored-mixed0.15:0", "colored-mixed0.25:0", "colored-mixed0.75:0",
+    "colored-mixed0.85:0", "white-mse:2", "colored-cm:2", "colored-cm-xi:1", "colored-cm-xi:2",
+)
+PAPER_PLAN = tuple(f"{a}:{s}" for s in range(5) for a in
+                   ("white-mse", "colored-cm", "colored-cm-xi", "colored-mse",
+                    *(f"colored-mixed{a}" for a in MIXED_ALPHAS)))
+SAMPLER_RE = re.compile(r"^(ddpm|ddim)(\d+)(?:-eta([0-9.]+))?$")
+
+
+def parse_sampler(name: str) -> dict:
+    """``'ddpm100'`` / ``'ddim10'`` / ``'ddim10-eta1'`` -> dict(sampler, num_inference_steps, ddim_eta)."""
+    m = SAMPLER_RE.match(str(name))
+    if not m:
+        raise ValueError(f"sampler={name!r} is not 'ddpm<steps>', 'ddim<steps>' or 'ddim<steps>-eta<eta>' "
+                         "(e.g. 'ddpm100', 'ddim10', 'ddim10-eta1')")
+    kind, n, eta = m.group(1), int(m.group(2)), float(m.group(3) or 0.0)
+    if kind == "ddpm" and eta:
+        raise ValueError(f"sampler={name!r}: eta applies to ddim only")
+    if not 0.0 <= eta <= 1.0:
+        raise ValueError(f"sampler={name!r}: eta must lie in [0, 1]")
+    return dict(sampler=kind, num_inference_steps=n, ddim_eta=eta)
+
+
+def parse_unit(unit: str) -> tuple[str, int]:
+    """``'colored-cm:1'`` -> ('colored-cm', 1)."""
+    from .train import parse_arm  # torch: imported when a unit trains, not with the plan
+
+    arm, _, seed = str(unit).partition(":")
+    if not seed.isdigit():
+        raise ValueError(f"unit={unit!r} is not '<arm>:<seed>' (e.g. 'colored-cm:0')")
+    parse_arm(arm)
+    return arm, int(seed)
+
+
+@dataclass(frozen=True)
+class PushTStudyConfig(ExperimentConfig):
+    """Which arms and seeds, how each is trained (`train_profile` of `PolicyTrainConfig`) and evaluated.
+
+    ``full`` is the recorded study (3 seeds of white-MSE and colored-CM, the others 1 seed, 2.4M samples each);
+    ``book`` the live run of the book (white-MSE and colored-CM, 1 seed, a few minutes each); ``ci`` code paths
+    only; ``paper`` every arm with 5 seeds at the paper's network size (a GPU's work).
+    """
+
+    plan: tuple = FULL_PLAN
+    train_profile: str = "full"
+    n_episodes: int = 50
+    max_steps: int = 400
+    score_steps: int = 300
+    samplers: tuple = ("ddim10-eta1", "ddim10")  # the first is the headline (and the diagnosed one)
+    residual_steps: tuple = (10, 50)
+    residual_probes: int = 4
+    residual_seed: int = 0
+    eval_batch_size: int = 1  # episodes stepped in lockstep (1: one by one, as the recorded study ran)
+    SIZES: ClassVar[dict] = {
+        "ci": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="ci", n_episodes=2, max_steps=24,
+                   score_steps=16, samplers=("ddim3-eta1", "ddim3"), residual_steps=(10,), residual_probes=1),
+        "book": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="book", eval_batch_size=50),
+        "full": {},
+        "paper": dict(plan=PAPER_PLAN, train_profile="paper", samplers=("ddpm100", "ddim10")),
+    }
+
+    def __post_init__(self):
+        object.__setattr__(self, "plan", tuple(self.plan))
+        object.__setattr__(self, "samplers", tuple(self.samplers))
+        object.__setattr__(self, "residual_steps", tuple(int(s) for s in self.residual_steps))
+        for u in self.plan:
+            parse_unit(u)
+        if not self.samplers:
+            raise ValueError("samplers must name at least one sampler, e.g. ('ddim10-eta1',)")
+        for s in self.samplers:
+            parse_sampler(s)
+        if not 1 <= self.score_steps <= self.max_steps:
+            raise ValueError(f"score_steps must lie in [1, max_steps={self.max_steps}], got {self.score_steps}")
+        if self.n_episodes < 1 or self.residual_probes < 0:
+            raise ValueError(f"need n_episodes >= 1 and residual_probes >= 0, got {self.n_episodes}, "
+                             f"{self.residual_probes}")
+
+    @property
+    def arms(self) -> list[str]:
+        """The arms of the plan, in plan order."""
+        return list(dict.fromkeys(parse_unit(u)[0] for u in self.plan))
+
+    def train_config(self, arm: str, seed: int) -> PolicyTrainConfig:
+        """The training config of unit (arm, seed): `train_profile`'s `PolicyTrainConfig`."""
+        from .train import PolicyTrainConfig  # torch: imported when a unit trains, not with the plan
+
+        return PolicyTrainConfig.for_profile(self.train_profile, arm=arm, seed=seed)
+
+
+def study_root(profile: str) -> Path:
+    """The study's work folder of `profile` in the artifact cache (one folder per unit)."""
+    return artifact_root() / "pusht_study" / profile
+
+
+def unit_name(arm: str, seed: int) -> str:
+    """The folder name of unit (arm, seed): ``'<arm>-s<seed>'``."""
+    return f"{arm}-s{seed}"
