@@ -8,10 +8,11 @@ A tiny functional core in the style of hj_reachability, one module per concept:
 * `solver`: upwind / Lax-Friedrichs schemes, ENO2, TVD Runge-Kutta, CFL step; reachable sets and tubes;
 * `filter`: the least-restrictive safety filter on a value function;
 * `dispatch`: the (q_c, q_d) dispatch models (public example, paper's text) and the safety envelope;
-* `line_filter`: the filter on the SimPy CONWIP line, its events and metrics;
-* `benchmark`: the paper's composite score.
+* `line_filter`: the filter on the SimPy CONWIP line, its events and metrics.
+
+The paper's composite score, which combines this part with forecasting and bottleneck detection, is
+`claims.composite`.
 """
-from .benchmark import WEIGHTS, composite_score
 from .dispatch import (
     DispatchModel,
     EnvelopeConfig,
@@ -28,7 +29,7 @@ from .filter import SafetyFilter
 from .grid import Grid, uniform_grid
 from .solver import Solution, solve
 
-__all__ = ["WEIGHTS", "composite_score", "DispatchModel", "EnvelopeConfig", "dispatch_grid", "envelope",
+__all__ = ["DispatchModel", "EnvelopeConfig", "dispatch_grid", "envelope",
            "failure_margin", "paper_text_dynamics", "public_dynamics", "public_envelope_closed_form",
            "safe_fraction", "FiniteControlDynamics", "constant_drift", "integrator", "SafetyFilter", "Grid",
            "uniform_grid", "Solution", "solve"]

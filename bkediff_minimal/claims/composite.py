@@ -9,7 +9,8 @@ pipeline is InfDiff forecaster + residual bottleneck detector + HJ filter, or LS
 `composite_score` never fills a missing input: a missing metric (None or NaN) makes the score NaN and is named in
 ``missing``; ``partial`` is the sum of the terms that are present (a lower bound that must be labelled as such).
 `metrics_from_records` reads the inputs measured by the forecasting and bottleneck chapters from the reproduction
-report's records (claims M4, M5, M6, M10).
+report's records (claims M4, M5, M6, M10): the score combines claim records of three parts of the paper
+(forecasting, bottleneck detection, HJ dispatch), so it lives beside the claims rather than in one domain.
 """
 from __future__ import annotations
 

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from bkediff_minimal.hj.benchmark import PAPER_TABLE, WEIGHTS, composite_score, metrics_from_records
+from bkediff_minimal.claims.composite import PAPER_TABLE, WEIGHTS, composite_score, metrics_from_records
 
 
 def test_weights_sum_to_one():
