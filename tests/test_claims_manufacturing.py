@@ -6,8 +6,8 @@ import pytest
 
 from bkediff_minimal import claims
 from bkediff_minimal.claims import manufacturing as mf
-from bkediff_minimal.claims.stats import block_rmse_difference, ratio_se
 from bkediff_minimal.claims.composite import metrics_from_records
+from bkediff_minimal.claims.stats import block_rmse_difference, ratio_se
 
 
 @pytest.mark.parametrize("eps, vacuous", [(0.2501, True), (0.2499, False)])

@@ -56,16 +56,6 @@ class FiniteControlDynamics:
         h = np.einsum("md...,d...->m...", velocities, p)
         return h.max(0) if self.control_mode == "max" else h.min(0)
 
-    def optimal_control_index(self, p: np.ndarray, velocity_at_x: np.ndarray, prefer: int | None = None,
-                              tol: float = 1e-9) -> int:
-        """argopt_j p . f(x, u_j) at one state (``velocity_at_x`` is ``(m, ndim)``); ties go to `prefer`."""
-        h = velocity_at_x @ np.asarray(p, float)
-        best = h.max() if self.control_mode == "max" else h.min()
-        ties = np.flatnonzero(np.abs(h - best) <= tol * max(1.0, abs(best)))
-        if prefer is not None and prefer in ties:
-            return int(prefer)
-        return int(ties[0])
-
     def max_speed(self, velocities: np.ndarray, spacing) -> float:
         """max over nodes of sum_i max_u |f_i| / dx_i: the rate in the CFL condition dt * rate <= cfl."""
         per_axis = np.abs(velocities).max(0)  # (ndim, *shape)

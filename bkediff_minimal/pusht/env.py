@@ -26,7 +26,6 @@ Reset conventions:
 """
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -265,8 +264,3 @@ class PushTEnv:
         if self.obs_type == "pixels":
             return img
         return {"state": self.state(), "pixels": img}
-
-
-def wrap_angle(theta: float) -> float:
-    """Angle to (-pi, pi]."""
-    return (theta + math.pi) % (2 * math.pi) - math.pi

@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
 from .env import DT, PushTSim
 from .geometry import AGENT_RADIUS, GOAL_POSE, keypoints, rotation
@@ -54,12 +55,6 @@ class ExpertParams:
     tilts: tuple = (0.0, 0.5, -0.5)  # push directions relative to -n (radians)
     continue_bonus: float = 1.5  # hysteresis: a new approach must be this much better than continuing
     lookahead_top: int = 4  # first pushes expanded when stalled
-
-
-def _point_segment_dist(p, a, b):
-    ab = b - a
-    t = np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0.0, 1.0)
-    return float(np.linalg.norm(p - (a + t * ab)))
 
 
 def _dist_to_t(p) -> float:
@@ -106,25 +101,19 @@ def _inflated_hull(r: float, per_vertex: int = 3) -> np.ndarray:
 
 
 def _convex_hull(pts: np.ndarray) -> np.ndarray:
-    """Andrew's monotone chain; returns hull vertices in order."""
-    pts = sorted(map(tuple, pts))
-
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    lower, upper = [], []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
-            lower.pop()
-        lower.append(p)
-    for p in reversed(pts):
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
-            upper.pop()
-        upper.append(p)
-    return np.array(lower[:-1] + upper[:-1])
+    """Vertices of the convex hull of `pts` (qhull, `scipy.spatial.ConvexHull`): counter-clockwise, starting at
+    the lexicographically smallest vertex, collinear points left out."""
+    pts = np.asarray(pts, float)
+    h = pts[ConvexHull(pts).vertices]  # counter-clockwise in 2-D
+    start = min(range(len(h)), key=lambda i: (h[i, 0], h[i, 1]))
+    return np.roll(h, -start, axis=0)
 
 
 def _inside_convex(p, poly) -> bool:
+    """Is `p` inside convex `poly` or on its boundary (every edge's cross product of one sign)?
+
+    Written out rather than taken from a geometry package: the approach routes (`_ray_exit` bisects on it) and so
+    the shipped demonstrations depend on this exact arithmetic near the boundary."""
     n = len(poly)
     sgn = 0
     for i in range(n):
@@ -140,7 +129,8 @@ def _inside_convex(p, poly) -> bool:
 
 
 def _segment_hits_convex(p, q, poly) -> bool:
-    """Does segment pq pass through the interior of convex polygon `poly`? (sampled, good enough for routing)"""
+    """Does segment pq pass through convex polygon `poly`? Sampled at 25 points (good enough for routing; an exact
+    segment test would change the routes the shipped demonstrations were generated with)."""
     for t in np.linspace(0.0, 1.0, 25):
         if _inside_convex(p + t * (q - p), poly):
             return True

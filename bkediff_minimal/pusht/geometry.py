@@ -135,8 +135,3 @@ def coverage(pose, goal_pose=GOAL_POSE) -> float:
 def reward_from_coverage(cov: float) -> float:
     """Reward of the standard task: clip(coverage / 0.95, 0, 1)."""
     return float(np.clip(cov / SUCCESS_THRESHOLD, 0.0, 1.0))
-
-
-def keypoint_error(pose, goal_pose=GOAL_POSE) -> float:
-    """Mean distance (px) of the 8 keypoints to their goal positions: a smooth pose error."""
-    return float(np.mean(np.linalg.norm(keypoints(pose) - keypoints(goal_pose), axis=1)))
