@@ -9,8 +9,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from bkediff_minimal.claims import composite as benchmark  # noqa: E402
 from bkediff_minimal.hj import (  # noqa: E402
-    benchmark,
     dispatch_grid,
     envelope,
     plots,
