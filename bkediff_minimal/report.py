@@ -37,8 +37,10 @@ from .claims.records import (  # noqa: F401 (re-exported: the report's public na
 )
 from .errors import check_choice
 from .experiments.artifacts import warn
+from .experiments.canary import RECORDED
 from .experiments.config import PROFILES, current_profile
 from .experiments.provenance import changed_modules, current_tree
+from .experiments.recorded import status as experiment_status
 from .paths import results_root
 
 # Which chapter measures each claim (shown while a claim has no record yet).
@@ -154,13 +156,10 @@ def standing(rec: dict, experiments: dict | None = None) -> str:
     canary reproduces), or 'stale: ...' naming what changed (modules of its fingerprint, the claim's rule, or
     the experiment's failing canary stage). `experiments` memoizes the experiments' standing across records."""
     if rec.get("_recorded") and rec.get("experiment"):
-        from .experiments.canary import RECORDED
-        from .experiments.recorded import status
-
         if rec["experiment"] in RECORDED:
             memo = {} if experiments is None else experiments
             if rec["experiment"] not in memo:
-                memo[rec["experiment"]] = status(rec["experiment"])
+                memo[rec["experiment"]] = experiment_status(rec["experiment"])
             st = memo[rec["experiment"]]
             if st["status"] not in ("current", "verified", "verified (within 1e-5)"):
                 return f"stale: {st['detail']}" if st["status"] == "stale" else f"stale: {st['status']}: {st['detail']}"

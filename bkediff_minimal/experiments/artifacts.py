@@ -84,7 +84,9 @@ def source_hash(*code: Any, inputs: Iterable[str | os.PathLike] = ()) -> str:
     return fingerprint_of(*code, inputs=inputs)["hash"]
 
 
-def _config_json(config: Any) -> str:
+def config_json(config: Any) -> str:
+    """The JSON text a config is keyed and recorded by: its own ``to_json`` (an `ExperimentConfig`), else sorted
+    JSON of the plain data."""
     if hasattr(config, "to_json"):
         return config.to_json()
     return json.dumps(config, sort_keys=True, default=str)
@@ -93,7 +95,7 @@ def _config_json(config: Any) -> str:
 def cache_key(config: Any, compute: Any, code: Iterable[Any] = (), inputs: Iterable[str | os.PathLike] = ()) -> str:
     """Key of a result: hash of the config's JSON and of the fingerprint of `compute` (plus `code`, `inputs`)."""
     h = hashlib.sha256()
-    h.update(_config_json(config).encode())
+    h.update(config_json(config).encode())
     h.update(source_hash(compute, *code, inputs=inputs).encode())
     return h.hexdigest()[:16]
 
@@ -158,7 +160,7 @@ def cached(
     code, inputs = list(code), [Path(p) for p in inputs]
     fp = fingerprint_of(compute, *code, inputs=inputs)
     h = hashlib.sha256()
-    h.update(_config_json(config).encode())
+    h.update(config_json(config).encode())
     h.update(fp["hash"].encode())
     key = h.hexdigest()[:16]
     out = artifact_root() / name / key
@@ -191,7 +193,7 @@ def cached(
         meta = {
             "name": name,
             "key": key,
-            "config": json.loads(_config_json(config)),
+            "config": json.loads(config_json(config)),
             "source_hash": fp["hash"],
             "modules": fp["modules"],
             "data": fp["data"],

@@ -17,8 +17,9 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from ..paths import repo_root, results_root
-from .artifacts import _config_json, atomic_write_text
-from .provenance import fingerprint_of
+from .artifacts import atomic_write_text, config_json
+from .canary import RECORDED, check_cached
+from .provenance import changed_modules, current_tree, fingerprint_of
 
 
 def git_commit() -> str:
@@ -66,7 +67,7 @@ def write_provenance(experiment: str, config: Any, produced_by: Iterable[Any], w
     folder = results_root() / experiment
     prov = {
         "experiment": experiment,
-        "config": json.loads(_config_json(config)),
+        "config": json.loads(config_json(config)),
         "commit": git_commit(),
         "fingerprint": fp,
         "machine": machine_description(),
@@ -86,9 +87,6 @@ def status(experiment: str, run: bool = True) -> dict:
     """The recorded experiment's standing against today's code: for an experiment with a canary
     (`experiments.canary.RECORDED`) its check (cached per source); otherwise 'current' while the fingerprint in
     its provenance is unchanged, else 'stale' (nothing can verify it), with the changed files."""
-    from .canary import RECORDED, check_cached
-    from .provenance import changed_modules, current_tree
-
     if experiment in RECORDED:
         return check_cached(experiment, run=run)
     prov = read_provenance(experiment)

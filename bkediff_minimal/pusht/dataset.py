@@ -33,6 +33,7 @@ import numpy as np
 from ..errors import BudgetExhausted, InputFileError, check_int
 from ..experiments.artifacts import atomic_savez, source_hash
 from ..experiments.progress import progress
+from .expert import ExpertParams, run_expert_episode
 
 GENERATOR_VERSION = "pusht-expert-1"
 DEMO_SEED_START = 0
@@ -41,15 +42,11 @@ DEFAULT_PATH = DATA_DIR / "pusht_expert_demos.npz"
 def generator_source_hash() -> str:
     """Fingerprint of the code that determines the demonstrations: the import closure of the expert's episode
     (environment, geometry, expert)."""
-    from .expert import run_expert_episode
-
     return source_hash(run_expert_episode)
 
 
 def expert_episode(seed: int, max_steps: int = 300) -> dict:
     """One expert episode from Diffusion Policy's start state of `seed` (the unit of the dataset)."""
-    from .expert import run_expert_episode
-
     r = run_expert_episode(seed=seed, max_steps=max_steps)
     return dict(seed=int(seed), states=r["states"][:-1], actions=r["actions"], coverage=r["coverage"],
                 success=bool(r["success"]), max_reward=r["max_reward"], length=r["length"])
@@ -75,7 +72,6 @@ def generate(n_episodes: int = 200, max_steps: int = 300, seed_start: int = DEMO
     max_steps = check_int("max_steps", max_steps, 1, 100_000)
     seed_start = check_int("seed_start", seed_start, 0, 2**32 - 1)
     max_failures = max(20, n_episodes) if max_failures is None else check_int("max_failures", max_failures, 0)
-    from .expert import ExpertParams
 
     t0 = time.perf_counter()
     results: list[dict] = []

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from .env import DT, PushTSim
+from .env import DT, PushTEnv, PushTSim
 from .geometry import AGENT_RADIUS, GOAL_POSE, keypoints, rotation
 
 # Outline of the T in its local frame (clockwise in y-down coordinates), and its convex hull.
@@ -366,8 +366,6 @@ def run_expert_episode(seed: int | None = None, state=None, max_steps: int = 300
                        stop_on_success: bool = True):
     """Run the expert for one episode; returns dict(states (T+1, 5), actions (T, 2), rewards (T,), coverage (T,),
     success, max_reward, length)."""
-    from .env import PushTEnv
-
     env = PushTEnv()
     if state is not None:
         obs, _ = env.reset(options={"reset_to_state": state})

@@ -19,7 +19,9 @@ from typing import ClassVar, Sequence
 import numpy as np
 
 from ..experiments.artifacts import atomic_write_text, cached
+from ..experiments.canary import experiment as recorded_experiment, record as record_canary
 from ..experiments.config import ExperimentConfig
+from ..experiments.recorded import status, write_provenance
 from ..paths import repo_root, results_root
 from .env import SEED_CONVENTIONS
 from .evaluate import EVAL_SEED_START, PushTEvalConfig, evaluate
@@ -147,9 +149,6 @@ def pairwise(res: dict, cfg: ProtocolConfig, conv: str) -> list[dict]:
 
 def record(cfg: ProtocolConfig, profile: str = "full") -> Path:
     """Run the protocol and write ``results/pusht_protocol/`` (runs.json, provenance, canary)."""
-    from ..experiments.canary import experiment as recorded_experiment, record as record_canary
-    from ..experiments.recorded import write_provenance
-
     res = evaluate_protocol(cfg)
     out = results_root() / EXPERIMENT
     arrays = {k: np.asarray(v).tolist() for k, v in res.items() if isinstance(v, np.ndarray)}
@@ -168,8 +167,6 @@ def record(cfg: ProtocolConfig, profile: str = "full") -> Path:
 
 def recorded_protocol() -> dict | None:
     """The recorded protocol run (runs.json with arrays back as numpy, and its standing), or None."""
-    from ..experiments.recorded import status
-
     p = results_root() / EXPERIMENT / "runs.json"
     if not p.exists():
         return None

@@ -44,8 +44,10 @@ from ..experiments import distributed
 from ..experiments.artifacts import Checkpointer, cached
 from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
+from ..kernels import matern_gram, time_grid
 from ..losses import loss_by_name, mse_loss
 from ..training import cosine_lr, draw_steps_and_noise, optimizer_step
+from .dataset import load
 from .policy import DiffusionPolicy
 from .spec import PolicySpec
 from .window_dataset import PushTWindowDataset
@@ -195,8 +197,6 @@ def split_episodes(n_episodes: int, n_val: int, n_train: int = 0, seed: int = 0)
 
 def load_demonstrations(path: str | Path | None = None) -> dict:
     """The demonstration buffer (states, actions, episode_ends, ...) via `pusht.dataset.load` ('' = shipped)."""
-    from .dataset import load
-
     return load(Path(path) if path else None)
 
 
@@ -261,8 +261,6 @@ def per_mode_error(policy: DiffusionPolicy, cfg: PolicyTrainConfig, data: dict |
     plain MSE = sum_k mode_mse / t_p) and summaries 'rel_top3' / 'rel_rest' (mean of rel over the 3 largest /
     the other modes) and 'mse_top3_share' (fraction of the MSE in the top 3 modes).
     """
-    from ..kernels import matern_gram, time_grid
-
     data = load_demonstrations(cfg.dataset) if data is None else data
     ends = np.asarray(data["episode_ends"])
     _, val_eps = split_episodes(len(ends), cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
