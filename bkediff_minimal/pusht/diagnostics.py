@@ -16,7 +16,7 @@ arm's own forward noise (x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) eta) and evalu
   so it is reported as the paper's literal quantity, not as a consistency check.
 
 The inter-step drift ||x0_hat^(k+1) - x0_hat^(k)|| along the reverse chain (the quantity the paper's PushT
-figure plots) is recorded by the rollout itself (``policy.return_info``). Also here: `auroc` for "does a
+figure plots) is recorded by the rollout itself (`pusht.policy.PolicyWithInfo`). Also here: `auroc` for "does a
 rollout's mean residual predict its failure" (P12).
 """
 from __future__ import annotations
