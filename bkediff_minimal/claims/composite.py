@@ -35,7 +35,8 @@ def _missing(x) -> bool:
     return x is None or (isinstance(x, float) and math.isnan(x))
 
 
-def composite_terms(rmse=None, starve=None, safety=None, p_at_1=None) -> dict:
+def composite_terms(rmse: float | None = None, starve: float | None = None, safety: float | None = None,
+                    p_at_1: float | None = None) -> dict:
     """The four weighted terms (None where the input is missing); raises on an input outside [0, 1]."""
     vals = {"rmse": rmse, "starve": starve, "safety": safety, "p_at_1": p_at_1}
     for k, v in vals.items():
@@ -46,7 +47,8 @@ def composite_terms(rmse=None, starve=None, safety=None, p_at_1=None) -> dict:
             for k, v in vals.items()}
 
 
-def composite_score(rmse=None, starve=None, safety=None, p_at_1=None) -> dict:
+def composite_score(rmse: float | None = None, starve: float | None = None, safety: float | None = None,
+                    p_at_1: float | None = None) -> dict:
     """The composite L, its terms, the missing inputs and the partial sum of the present terms."""
     terms = composite_terms(rmse, starve, safety, p_at_1)
     missing = [k for k, t in terms.items() if t is None]

@@ -13,7 +13,8 @@ from .schedule import NoiseSchedule, schedule_at
 
 
 def q_sample(x0: torch.Tensor, t: torch.Tensor, noise: GaussianNoise | None, schedule: NoiseSchedule,
-             eta: torch.Tensor | None = None, generator: torch.Generator | None = None):
+             eta: torch.Tensor | None = None,
+             generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Forward marginal x_t = sqrt(abar_t) x_0 + sqrt(1-abar_t) eta with eta ~ N(0, C) from `noise`.
 
     Returns ``(x_t, eta)``; pass `eta` to reuse a draw. `t` is a (B,) long tensor of step indices.
@@ -33,7 +34,8 @@ def predict_x0(x_t: torch.Tensor, eps: torch.Tensor, t: torch.Tensor, schedule: 
     return (x_t - (1 - ab) ** 0.5 * eps) / ab**0.5
 
 
-def posterior(x_t: torch.Tensor, x0: torch.Tensor, t: torch.Tensor, schedule: NoiseSchedule):
+def posterior(x_t: torch.Tensor, x0: torch.Tensor, t: int | torch.Tensor,
+              schedule: NoiseSchedule) -> tuple[torch.Tensor, float | torch.Tensor]:
     """Colored DDPM posterior q(x_{t-1} | x_t, x_0) = N(mu_tilde, beta_tilde C): returns (mu_tilde, beta_tilde).
 
     beta_tilde has shape (B, 1, 1); the covariance is beta_tilde times the noise covariance C.

@@ -7,7 +7,7 @@ steps and returns the prediction of eta.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import Callable, Sequence
 
 import torch
 
@@ -16,6 +16,8 @@ from .forward import posterior, predict_x0
 from .schedule import NoiseSchedule
 
 EpsModel = Callable[[torch.Tensor, torch.Tensor, "torch.Tensor | None"], torch.Tensor]
+# x_0, or (x_0, chain) with ``return_chain``: {"x0_hat": (n, B, t_p, d), "x": (n + 1, B, t_p, d), "t": (n,)}
+SamplerOutput = torch.Tensor | tuple[torch.Tensor, dict[str, torch.Tensor]]
 
 
 def _steps(B: int, t: int, device) -> torch.Tensor:
@@ -38,10 +40,11 @@ def _start(shape, noise, generator, dtype, x_T):
 
 
 @torch.no_grad()
-def ddpm_sample(eps_model: EpsModel, shape, noise: GaussianNoise, schedule: NoiseSchedule, cond=None,
-                generator: torch.Generator | None = None, clip_sample: float | None = None,
-                reverse_noise: GaussianNoise | None = None, return_chain: bool = False,
-                x_T: torch.Tensor | None = None, dtype: torch.dtype = torch.float32):
+def ddpm_sample(eps_model: EpsModel, shape: Sequence[int], noise: GaussianNoise, schedule: NoiseSchedule,
+                cond: torch.Tensor | None = None, generator: torch.Generator | None = None,
+                clip_sample: float | None = None, reverse_noise: GaussianNoise | None = None,
+                return_chain: bool = False, x_T: torch.Tensor | None = None,
+                dtype: torch.dtype = torch.float32) -> SamplerOutput:
     """Ancestral DDPM sampling with colored noise: x_{t-1} = mu_tilde(x_t, x0_hat) + sqrt(beta_tilde) L z.
 
     Starts at x_{N-1} ~ N(0, C) and runs all N steps (t = N-1..0; no noise is added at t = 0). `reverse_noise`
@@ -84,11 +87,12 @@ def ddim_timesteps(schedule: NoiseSchedule, num_inference_steps: int, spacing: s
 
 
 @torch.no_grad()
-def ddim_sample(eps_model: EpsModel, shape, noise: GaussianNoise, schedule: NoiseSchedule, cond=None,
-                num_inference_steps: int = 10, eta: float = 0.0, spacing: str = "leading",
-                generator: torch.Generator | None = None,
+def ddim_sample(eps_model: EpsModel, shape: Sequence[int], noise: GaussianNoise, schedule: NoiseSchedule,
+                cond: torch.Tensor | None = None, num_inference_steps: int = 10, eta: float = 0.0,
+                spacing: str = "leading", generator: torch.Generator | None = None,
                 clip_sample: float | None = None, reverse_noise: GaussianNoise | None = None,
-                return_chain: bool = False, x_T: torch.Tensor | None = None, dtype: torch.dtype = torch.float32):
+                return_chain: bool = False, x_T: torch.Tensor | None = None,
+                dtype: torch.dtype = torch.float32) -> SamplerOutput:
     """DDIM (Song et al. 2021, eq. 12) with colored noise; eta = 0 is deterministic, eta = 1 matches DDPM's variance.
 
     x_prev = sqrt(abar_prev) x0_hat + sqrt(1 - abar_prev - sigma^2) eps_hat + sigma L z,
@@ -119,9 +123,10 @@ def ddim_sample(eps_model: EpsModel, shape, noise: GaussianNoise, schedule: Nois
 
 
 @torch.no_grad()
-def algorithm1_sample(eps_model: EpsModel, shape, noise: GaussianNoise, schedule: NoiseSchedule, cond=None,
-                      generator: torch.Generator | None = None, reverse_noise: GaussianNoise | None = None,
-                      return_chain: bool = False, x_T: torch.Tensor | None = None, dtype: torch.dtype = torch.float32):
+def algorithm1_sample(eps_model: EpsModel, shape: Sequence[int], noise: GaussianNoise, schedule: NoiseSchedule,
+                      cond: torch.Tensor | None = None, generator: torch.Generator | None = None,
+                      reverse_noise: GaussianNoise | None = None, return_chain: bool = False,
+                      x_T: torch.Tensor | None = None, dtype: torch.dtype = torch.float32) -> SamplerOutput:
     """The paper's Algorithm 1 reverse update, as written (appendix 'Kolmogorov Generative Modeling'):
 
         X_{s-1} = (X_s - sqrt(1 - abar_s) eta_theta(X_s, s)) / sqrt(abar_{s-1}) + sqrt(1 - abar_{s-1}) zeta_s,

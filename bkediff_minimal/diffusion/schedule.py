@@ -75,7 +75,7 @@ class NoiseSchedule:
         return i.to(s.dtype) + (s - s0) / (s1 - s0)
 
 
-def schedule_at(v: torch.Tensor, t, like: torch.Tensor):
+def schedule_at(v: torch.Tensor, t: int | torch.Tensor, like: torch.Tensor) -> float | torch.Tensor:
     """schedule values at steps t, shaped to broadcast against a (B, t_p, d) tensor (a float for an int t)."""
     if isinstance(t, int):  # the samplers' path: one step for the whole batch
         return float(v[t])

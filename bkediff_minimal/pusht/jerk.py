@@ -2,9 +2,10 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
-def action_jerk(actions: np.ndarray, lengths) -> np.ndarray:
+def action_jerk(actions: np.ndarray, lengths: ArrayLike) -> np.ndarray:
     """Mean squared second difference of the executed actions per episode, ||a_{k+1} - 2 a_k + a_{k-1}||^2 (env
     units^2): how jittery the commanded targets are (the paper attributes MSE's failures to high-frequency
     oscillation). `actions` (N, T, 2), NaN-padded after each episode's `lengths`."""

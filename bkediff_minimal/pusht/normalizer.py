@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 from torch import nn
 
 
@@ -19,7 +20,7 @@ class MinMaxNormalizer(nn.Module):
         self.register_buffer("lo", torch.full((self.dim,), -1.0, dtype=torch.float32))
         self.register_buffer("hi", torch.full((self.dim,), 1.0, dtype=torch.float32))
 
-    def fit(self, data) -> "MinMaxNormalizer":
+    def fit(self, data: ArrayLike) -> "MinMaxNormalizer":
         x = torch.as_tensor(np.asarray(data), dtype=torch.float64).reshape(-1, self.dim)
         if x.shape[0] == 0:
             raise ValueError("cannot fit a normalizer on an empty array")
@@ -36,14 +37,14 @@ class MinMaxNormalizer(nn.Module):
         offset = torch.where(ok, -1.0 - scale * self.lo, -(self.hi + self.lo) / 2)
         return scale, offset
 
-    def normalize(self, x):
+    def normalize(self, x: ArrayLike) -> torch.Tensor:
         x = torch.as_tensor(x, dtype=torch.float32)
         if x.shape[-1] != self.dim:
             raise ValueError(f"last axis must have size {self.dim}, got shape {tuple(x.shape)}")
         scale, offset = self._scale_offset()
         return x * scale + offset
 
-    def unnormalize(self, y):
+    def unnormalize(self, y: ArrayLike) -> torch.Tensor:
         y = torch.as_tensor(y, dtype=torch.float32)
         if y.shape[-1] != self.dim:
             raise ValueError(f"last axis must have size {self.dim}, got shape {tuple(y.shape)}")

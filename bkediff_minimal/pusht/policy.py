@@ -31,10 +31,11 @@ import functools
 import json
 import os
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 from torch import nn
 
 from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample
@@ -78,7 +79,7 @@ class DiffusionPolicy(nn.Module):
         self._generator: torch.Generator | None = None
 
     # ------------------------------------------------------------------ data plumbing
-    def fit_normalizers(self, states, actions) -> "DiffusionPolicy":
+    def fit_normalizers(self, states: ArrayLike, actions: ArrayLike) -> "DiffusionPolicy":
         """Fit the min-max ranges on training data (states (N, 5), actions (N, 2), env units)."""
         self.obs_normalizer.fit(states)
         self.action_normalizer.fit(actions)
@@ -120,7 +121,7 @@ class DiffusionPolicy(nn.Module):
 
     # ------------------------------------------------------------------ inference
     @torch.no_grad()
-    def sample(self, obs_history, generator: torch.Generator | None = None, sampler: str | None = None,
+    def sample(self, obs_history: ArrayLike, generator: torch.Generator | None = None, sampler: str | None = None,
                num_inference_steps: int | None = None, return_chain: bool = False) -> dict[str, Any]:
         """Sample action chunks for observation histories (env units); returns a dict of numpy arrays.
 
@@ -167,7 +168,7 @@ class DiffusionPolicy(nn.Module):
                        drift=(x0[1:] - x0[:-1]).flatten(-2).norm(dim=-1).numpy())
         return res
 
-    def predict_action(self, obs_history, generator: torch.Generator | None = None, **kwargs) -> np.ndarray:
+    def predict_action(self, obs_history: ArrayLike, generator: torch.Generator | None = None, **kwargs) -> np.ndarray:
         """The actions to execute, (action_horizon, 2) for one history (obs_horizon, 5), else (B, action_horizon, 2).
 
         Without a `generator` the policy's own one is used (seeded per episode by `reset`), so an evaluation is
@@ -205,7 +206,7 @@ class DiffusionPolicy(nn.Module):
                                  f"shape {tuple(obs.shape)}")
         return gen
 
-    def predict_action_with_info(self, obs_history, generator: torch.Generator | None = None,
+    def predict_action_with_info(self, obs_history: ArrayLike, generator: torch.Generator | None = None,
                                  **kwargs) -> tuple[np.ndarray, dict[str, Any]]:
         """`predict_action` and its diagnostics: ``(actions, info)``, info holding the chunk's mean inter-step
         drift of x0_hat along the reverse chain, ``'drift_mean'`` (a float for one history, else (B,))."""
@@ -220,7 +221,7 @@ class DiffusionPolicy(nn.Module):
         """This policy as an evaluator callable that returns ``(actions, info)`` (`predict_action_with_info`)."""
         return PolicyWithInfo(self)
 
-    def forward(self, obs_history, generator: torch.Generator | None = None, **kwargs) -> np.ndarray:
+    def forward(self, obs_history: ArrayLike, generator: torch.Generator | None = None, **kwargs) -> np.ndarray:
         """``policy(obs_history)``: `predict_action` (a policy callable for the evaluator)."""
         return self.predict_action(obs_history, generator=generator, **kwargs)
 
@@ -280,7 +281,7 @@ class PolicyWithInfo:
     def __init__(self, policy: DiffusionPolicy):
         self.policy = policy
 
-    def __call__(self, obs_history, generator: torch.Generator | None = None,
+    def __call__(self, obs_history: ArrayLike, generator: torch.Generator | None = None,
                  **kwargs) -> tuple[np.ndarray, dict[str, Any]]:
         return self.policy.predict_action_with_info(obs_history, generator=generator, **kwargs)
 
@@ -313,6 +314,7 @@ def load_policy(path: str | os.PathLike, sampler: str | None = None, num_inferen
 
 
 def policy_factory(path: str | os.PathLike, sampler: str | None = None, num_inference_steps: int | None = None,
-                   ddim_eta: float | None = None, return_info: bool = False):
+                   ddim_eta: float | None = None,
+                   return_info: bool = False) -> Callable[[], DiffusionPolicy | PolicyWithInfo]:
     """A picklable zero-argument factory of the saved policy at `path` (for `pusht.evaluate.evaluate`)."""
     return functools.partial(load_policy, str(path), sampler, num_inference_steps, ddim_eta, return_info)

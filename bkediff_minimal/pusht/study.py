@@ -33,7 +33,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -52,6 +52,9 @@ from .study_plan import (
     unit_name,
 )
 
+if TYPE_CHECKING:
+    from .policy import DiffusionPolicy
+
 # torch and the training / evaluation modules are imported inside the functions that run a unit: the plan, the
 # status command and the readers of the recorded study load without them.
 __all__ = ["EXPERIMENT", "FULL_PLAN", "MIXED_ALPHAS", "PAPER_PLAN", "PLACEMENTS", "PushTStudyConfig", "Worker",
@@ -61,7 +64,7 @@ __all__ = ["EXPERIMENT", "FULL_PLAN", "MIXED_ALPHAS", "PAPER_PLAN", "PLACEMENTS"
 
 
 # ------------------------------------------------------------------------------------------- machine
-def training_flops_per_sample(policy, batch: int = 16) -> float:
+def training_flops_per_sample(policy: DiffusionPolicy, batch: int = 16) -> float:
     """FLOPs of one training sample of `policy`, forward and backward (matmuls and convolutions, `count_flops`)."""
     import torch
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -27,7 +27,8 @@ from .study_stats import CM_ARM, CM_XI_ARM, MSE_ARM, ZERO_ALPHA_ARM, arm_table, 
 
 
 def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str = "full",
-           weights_arms=(MSE_ARM, CM_ARM, CM_XI_ARM, ZERO_ALPHA_ARM), max_weight_mb: float = 5.0) -> str:
+           weights_arms: Sequence[str] = (MSE_ARM, CM_ARM, CM_XI_ARM, ZERO_ALPHA_ARM),
+           max_weight_mb: float = 5.0) -> str:
     """Write the finished units of the study as the recorded result ``results/pusht/`` (see module docstring).
 
     May run before the plan is complete: the summary lists planned and finished units, and the claims are those

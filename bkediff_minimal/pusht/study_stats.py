@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 
@@ -86,7 +87,7 @@ def arm_metric(study: dict, arm: str, key: str, sampler: str | None = None) -> d
     return _stat(vals, ep_sd, len(ep[0]) if ep else 0)
 
 
-def arm_order(arms) -> list[str]:
+def arm_order(arms: Iterable[str]) -> list[str]:
     """Arms in reading order: white-MSE, then the colored arms by alpha (MSE = 0, mixed, CM = 1), then the others."""
     arms = list(dict.fromkeys(arms))
     alpha = {a: k for k, a in ALPHA_ARMS.items()}

@@ -57,6 +57,6 @@ class PushTWindowDataset:
     def __getitem__(self, i):
         return self.obs[i], self.action[i]
 
-    def normalized(self, obs_norm: MinMaxNormalizer, act_norm: MinMaxNormalizer):
+    def normalized(self, obs_norm: MinMaxNormalizer, act_norm: MinMaxNormalizer) -> tuple[torch.Tensor, torch.Tensor]:
         """(obs (n, obs_horizon, 5), action (n, pred_horizon, 2)) in [-1, 1]."""
         return obs_norm.normalize(self.obs), act_norm.normalize(self.action)

@@ -7,9 +7,11 @@ first / last step (DP's ``SequenceSampler`` padding).
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
-def window_indices(episode_ends, sequence_length: int, pad_before: int = 0, pad_after: int = 0) -> np.ndarray:
+def window_indices(episode_ends: ArrayLike, sequence_length: int, pad_before: int = 0,
+                   pad_after: int = 0) -> np.ndarray:
     """Diffusion Policy's ``create_sample_indices``: one row per training window.
 
     For an episode of length L occupying buffer rows [s, s + L), windows start at idx = -pad_before ..
@@ -35,7 +37,7 @@ def window_indices(episode_ends, sequence_length: int, pad_before: int = 0, pad_
     return np.asarray(rows, dtype=np.int64).reshape(-1, 4)
 
 
-def gather_windows(data, indices: np.ndarray, sequence_length: int) -> np.ndarray:
+def gather_windows(data: ArrayLike, indices: np.ndarray, sequence_length: int) -> np.ndarray:
     """Windows (n, sequence_length, D) of `data` (N, D) for `indices` from `window_indices`, edge-padded."""
     data = np.asarray(data)
     out = np.empty((len(indices), sequence_length) + data.shape[1:], dtype=data.dtype)
