@@ -21,6 +21,11 @@ History, per epoch: the mean training loss (the arm's loss), and on held-out dem
 steps and a fixed noise draw xi (eta = L xi): the arm's loss and the plain MSE of the predicted noise, for the
 raw and the EMA weights. The MSE on the same draw is the cross-arm comparison (claims P8, P9): the arms' own
 losses are on different scales.
+
+Over 400 lines for one reason: the recipe is read as one piece (arm, config, EMA, split, validation draw, the
+loop and its per-mode error, which the chapters call as ``train.<name>``); the denoising step and the learning-rate
+schedule it shares with the other loops are `bkediff_minimal.training`, the policy and its data `pusht.policy`,
+`pusht.spec`, `pusht.window_dataset`.
 """
 from __future__ import annotations
 
