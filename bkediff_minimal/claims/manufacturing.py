@@ -1,6 +1,6 @@
 """Rules of the manufacturing claims M2-M16 (chapters 20-23; M1 is spectral: `claims.theory`).
 
-The value dicts of M4, M5, M6 and M10 keep the keys `hj.benchmark.metrics_from_records` reads (the composite
+The value dicts of M4, M5, M6 and M10 keep the keys `claims.composite.metrics_from_records` reads (the composite
 score of M15 takes its forecaster and detector inputs from those records).
 """
 from __future__ import annotations
@@ -343,7 +343,7 @@ def m14(*, per_run_uncontrolled, per_run_filtered, episodes_uncontrolled: int, e
 @rule("M15")
 def m15(*, scores: dict, inputs: dict, paper_formula: dict) -> Decision:
     """The stated weights and table do not give the stated composites: ill-defined by construction. `scores`:
-    pipeline -> `hj.benchmark.composite_score`; `paper_formula`: pipeline -> the formula on the paper's table."""
+    pipeline -> `claims.composite.composite_score`; `paper_formula`: pipeline -> the formula on the paper's table."""
     def fmt(s):
         return f"{s['score']:.3f}" if not s["missing"] else \
             f"missing {', '.join(s['missing'])} (partial {s['partial']:.3f})"

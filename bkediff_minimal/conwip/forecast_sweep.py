@@ -112,8 +112,9 @@ def run_sweep(cfg: ForecastConfig, sweep: dict, progress_print=print) -> dict:
         best_size = min(sized, key=lambda r: r["val_rmse"])["size"]
         mine = sized + [train_run(cfg, method, best_lr, sweep["long"], best_size)]
         for r in mine:
-            progress_print(f"{method:6s} lr {r['lr']:.0e} {r['size']:5s} steps {r['steps']:5d}: val RMSE {r['val_rmse']:.3f}, "
-                           f"test {r['test_rmse']:.3f}, {r['train_s']:.0f} s")
+            progress_print(
+                f"{method:6s} lr {r['lr']:.0e} {r['size']:5s} steps {r['steps']:5d}: val RMSE {r['val_rmse']:.3f}, "
+                f"test {r['test_rmse']:.3f}, {r['train_s']:.0f} s")
         runs += mine
         chosen[method] = min(mine, key=lambda r: r["val_rmse"])
     return {"runs": runs, "chosen": chosen}

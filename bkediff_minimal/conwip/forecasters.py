@@ -12,11 +12,11 @@ plain MSE.
 *LSTM* (the paper's "LSTM+CONWIP" forecaster): ``LSTMForecaster`` maps the past window to the whole 16-step
 forecast at once, trained with MSE on the same z-scored windows.
 
-Both train with AdamW on random mini-batches of the training windows (the library's shared step and cosine
-schedule, `training.optimizer_step` / `training.cosine_lr`; the diffusion loss is `training.denoising_loss`), keep the weights of the best validation
-loss (the CM loss for InfDiff, as the paper's "best validation Cameron-Martin loss"; MSE for the LSTM), run on one
-thread (with two cores shared by other jobs, two threads were ~10x slower here), and checkpoint so an interrupted
-run resumes.
+Both train with AdamW on random mini-batches of the training windows (the library's shared step and cosine schedule,
+`training.optimizer_step` / `training.cosine_lr`; the diffusion loss is `training.denoising_loss`), keep the weights
+of the best validation loss (the CM loss for InfDiff, as the paper's "best validation Cameron-Martin loss"; MSE for
+the LSTM), run on one thread (with two cores shared by other jobs, two threads were ~10x slower here), and
+checkpoint so an interrupted run resumes.
 
 Under ``torchrun`` (or in a joined process group) the same loop trains data parallel (`experiments.distributed`):
 every rank draws the same global batch of windows, steps and noise and keeps its shard of the rows, PyTorch's
