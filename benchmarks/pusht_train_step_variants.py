@@ -29,7 +29,8 @@ import sys
 import time
 
 import torch
-from torch.utils.flop_counter import FlopCounterMode
+
+from bkediff_minimal.experiments.flops import count_flops, matmul_peak_gflops
 
 VARIANTS = ("eager", "batch 128", "batch 512", "bf16 autocast", "compiled", "inference mode")
 
@@ -79,20 +80,9 @@ def _step_fn(variant: str, batch: int):
 
 
 def flops_per_sample(net, x, t, cond) -> float:
-    with FlopCounterMode(display=False) as fc:
-        ((net(x, t, cond) - x) ** 2).mean().backward()
+    flops = count_flops(lambda: ((net(x, t, cond) - x) ** 2).mean().backward())
     net.zero_grad(set_to_none=True)
-    return fc.get_total_flops() / len(x)
-
-
-def matmul_peak_gflops(n: int = 1024, repeats: int = 5) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - t0)
-    return 2 * n ** 3 / best / 1e9
+    return flops / len(x)
 
 
 def time_variant(variant: str, steps: int) -> dict:
