@@ -3,6 +3,8 @@
 The numbers come from a PushT study (`pusht.study_report.claims` extracts them from a live or recorded study):
 per arm a *stat* (`claims.stats.stat`: mean, sd and standard error over seeds, or over episodes for one seed).
 Two arms differ only beyond ``K_SE`` = 2 standard errors of the difference.
+Over 400 lines for one reason: the rules of one part of the paper are read side by side with their thresholds
+(the constants at the top), as `claims.theory` and `claims.manufacturing` hold theirs.
 """
 from __future__ import annotations
 

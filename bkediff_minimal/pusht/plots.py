@@ -2,6 +2,8 @@
 
 Every function takes the study (units with 'arm', 'seed', 'train', 'eval', 'diag') and returns a matplotlib
 figure; the chapters call them and explain them. Colours are fixed per arm so the figures read together.
+Over 400 lines for one reason: one function per figure of four chapters, sharing the arm colours and labels,
+with no logic between them; a split by chapter would repeat the palette and scatter the figures a reader looks up.
 """
 from __future__ import annotations
 

@@ -19,6 +19,10 @@ fails on:
   lines.
 
 Chromium is Debian's (``/usr/bin/chromium``), driven by Playwright with no browser download.
+
+Over 400 lines for one reason: every check above runs in one browser session on the same page handle (the
+in-page scripts are the bulk of the module); a split would pass the page and the problem list between
+modules.
 """
 from __future__ import annotations
 
