@@ -26,7 +26,12 @@ book: $(STAMP)
 	BKEDIFF_RECORD_CLAIMS=book BKEDIFF_PROFILE=$(PROFILE) $(BIN)/jupyter-book build . --all
 	@echo "The book: _build/html/index.html (profile $(PROFILE))"
 
-test: lint unit notebooks strict-book browser
+# The notebook tests and the strict build each execute one chapter at a time, on one core: on two cores they run
+# side by side (what one computes into the artifact cache the other reads; the cache's file locks keep them apart).
+test: $(STAMP)
+	$(MAKE) --no-print-directory lint unit
+	$(MAKE) --no-print-directory -j2 --output-sync=target notebooks strict-book
+	$(MAKE) --no-print-directory browser
 
 # ruff (pinned in requirements.txt, configured in pyproject.toml): pyflakes, pycodestyle, import order, bugbear
 .PHONY: lint
