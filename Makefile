@@ -1,5 +1,6 @@
 # Two commands do all set-up (see README.md):
-#   make book   create .venv if missing, install, build the executed HTML book (profile: book)
+#   make book   create .venv if missing, install, execute the chapters (two at a time, only what changed) and
+#               build the HTML book from them (profile: book)
 #   make test   the same set-up, then unit tests, notebook tests (profile: ci) and a strict book build (profile: ci)
 SHELL   := /bin/bash
 PYTHON  ?= python3
@@ -21,9 +22,15 @@ $(STAMP): requirements.txt pyproject.toml
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@touch $(STAMP)
 
-# In the book profile the chapters' claim records also go to results/claims/book/ (what a clone's report shows).
+# The chapters execute first, JOBS at a time, into the execution cache _build/.jupyter_cache/$(PROFILE)
+# (bkediff_minimal/web/execution.py: only those whose code, library closure or inputs changed); Jupyter Book then
+# renders from that cache. In the book profile the chapters' claim records also go to results/claims/book/ (what a
+# clone's report shows).
+JOBS ?= 2
 book: $(STAMP)
-	BKEDIFF_RECORD_CLAIMS=book BKEDIFF_PROFILE=$(PROFILE) $(BIN)/jupyter-book build . --all
+	BKEDIFF_RECORD_CLAIMS=book BKEDIFF_PROFILE=$(PROFILE) $(BIN)/python -m bkediff_minimal execute \
+	  --profile $(PROFILE) --jobs $(JOBS) --times _build/execution_times.json
+	BKEDIFF_BOOK_CACHE=_build/.jupyter_cache/$(PROFILE) BKEDIFF_PROFILE=$(PROFILE) $(BIN)/jupyter-book build . --all
 	@echo "The book: _build/html/index.html (profile $(PROFILE))"
 
 # The notebook tests and the strict build each execute one chapter at a time, on one core: on two cores they run

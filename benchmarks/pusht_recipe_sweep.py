@@ -47,14 +47,14 @@ SMALL = dict(down_dims=(16, 32, 64), diffusion_step_embed_dim=16)
 BOOK = dict(down_dims=(32, 64, 128), diffusion_step_embed_dim=32)
 
 
-def _run(arm: str, net: dict, lr: float, steps: int = STEPS) -> dict:
+def _run(arm: str, net: dict, lr: float, steps: int = STEPS, batch: int = BATCH) -> dict:
     """A run's `PolicyTrainConfig` overrides, every field the sweep set or relied on stated explicitly.
 
     The book profile's defaults have changed since the runs were made (lr 1e-4 -> 1e-3, steps 800 -> 1600), so
     nothing here may come from them: with the fields spelled out, a finished run's JSON keeps matching the config
     built now (``--check``) and is not retrained.
     """
-    return dict(arm=arm, **net, lr=lr, steps=steps, warmup_steps=WARMUP, batch_size=BATCH)
+    return dict(arm=arm, **net, lr=lr, steps=steps, warmup_steps=WARMUP, batch_size=batch)
 
 
 RUNS = {  # name: PolicyTrainConfig overrides of the book profile
@@ -73,11 +73,15 @@ RUNS = {  # name: PolicyTrainConfig overrides of the book profile
     "long-w32-lr1e-3": _run("white-mse", BOOK, 1e-3, steps=3 * STEPS),
     "long-colored-cm-xi-lr1e-3": _run("colored-cm-xi", BOOK, 1e-3, steps=3 * STEPS),
     "long6-w32-lr1e-3": _run("white-mse", BOOK, 1e-3, steps=6 * STEPS),  # 1.2M samples
+    # optimizer steps against samples: long6's 4,800 steps at a quarter / an eighth of the batch
+    "b64-w32-lr1e-3": _run("white-mse", BOOK, 1e-3, steps=6 * STEPS, batch=64),  # 307k samples
+    "b32-w32-lr1e-3": _run("white-mse", BOOK, 1e-3, steps=6 * STEPS, batch=32),  # 154k samples
 }
 GROUPS = {
     "cond": ["white-mse", "colored-mse", "colored-cm", "colored-cm-xi"],
     "sweep": ["w32-lr1e-3", "w16-lr1e-4", "w16-lr1e-3", "colored-cm-lr1e-3", "colored-cm-xi-lr1e-3"],
     "long": ["long-w32-lr1e-3", "long-colored-cm-xi-lr1e-3", "long6-w32-lr1e-3"],
+    "batch": ["b64-w32-lr1e-3", "b32-w32-lr1e-3"],
 }
 
 

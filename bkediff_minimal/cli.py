@@ -85,7 +85,7 @@ def _load_optional_commands() -> None:
     import importlib
 
     for mod in ("bkediff_minimal.claims.run", "bkediff_minimal.pusht.cli", "bkediff_minimal.conwip.cli",
-                "bkediff_minimal.hj.cli"):
+                "bkediff_minimal.hj.cli", "bkediff_minimal.web.execution"):
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as e:

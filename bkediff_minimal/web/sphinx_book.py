@@ -12,6 +12,9 @@
   source (f-string fields shown as "..."). An image with no such text keeps Sphinx's default (its file name), which
   the browser check reports.
 * **Display math that fits.** A display formula wider than the main column is scaled down to fit (to 60 % at most).
+* **Outputs from the execution cache.** With ``BKEDIFF_BOOK_CACHE`` set (``make book`` sets it after
+  ``python -m bkediff_minimal execute`` has filled that folder, `web.execution`), MyST-NB takes each chapter's
+  outputs from that Jupyter cache instead of executing it (``_config.yml``'s ``force`` otherwise).
 * **A clean console.** An inline script added twice to the page head (sphinx-thebe's configuration declares a
   ``const``: the second copy throws) is written once.
 """
@@ -277,7 +280,21 @@ def _page_scripts(app: Sphinx, pagename: str, templatename: str, context: dict, 
     context["script_files"] = kept
 
 
+def _execution_cache(app: Sphinx, config) -> None:
+    """``BKEDIFF_BOOK_CACHE`` set: outputs come from the execution cache `web.execution` filled."""
+    import os
+
+    from .execution import CACHE_ENV
+
+    path = os.environ.get(CACHE_ENV, "").strip()
+    if path:
+        config.nb_execution_mode = "cache"
+        config.nb_execution_cache_path = str(Path(path).resolve())
+        logger.info(f"[bkediff] chapter outputs from the execution cache {path}")
+
+
 def setup(app: Sphinx) -> dict:
+    app.connect("config-inited", _execution_cache)
     app.connect("doctree-read", _figure_alt_text)
     app.connect("html-page-context", _page_scripts, priority=900)
     app.connect("builder-inited", _check_mathjax)

@@ -1,0 +1,151 @@
+"""The book's execution cache (`web.execution`): keys, the skip rule, and a real Jupyter Book build reading it."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+from nbformat.v4 import new_output
+
+from bkediff_minimal.experiments.provenance import current_tree
+from bkediff_minimal.web import execution as ex
+
+CHAPTER = textwrap.dedent("""\
+    ---
+    jupytext:
+      text_representation:
+        extension: .md
+        format_name: myst
+    kernelspec:
+      display_name: Python 3
+      language: python
+      name: python3
+    ---
+    # A page
+
+    ```{code-cell} ipython3
+    import secrets
+    import bkediff_minimal.kernels
+    print("token", secrets.token_hex(8))
+    ```
+    """)
+
+
+def _chapter(tmp_path: Path, text: str = CHAPTER) -> Path:
+    p = tmp_path / "page.md"
+    p.write_text(text)
+    return p
+
+
+def test_library_part_of_the_key_is_the_provenance_fingerprint_of_the_imported_closure(tmp_path):
+    nb = ex.read_as_mystnb(_chapter(tmp_path))
+    roots = ex._imported_modules(nb)
+    assert "bkediff_minimal.kernels" in roots
+    assert ex._library_hash(roots) == current_tree().fingerprint(roots)["hash"]
+    assert ex._library_hash(["bkediff_minimal.kernels"]) != ex._library_hash(["bkediff_minimal.conwip.line"])
+
+
+def test_key_changes_with_the_chapter_the_profile_and_the_imports(tmp_path):
+    p = _chapter(tmp_path)
+    k = ex.execution_key(str(p), "book")
+    assert ex.execution_key(str(p), "book") == k
+    assert ex.execution_key(str(p), "ci")["key"] != k["key"]
+    p.write_text(CHAPTER.replace("# A page", "# A page, retitled"))  # prose counts: the page shows it
+    assert ex.execution_key(str(p), "book")["chapter"] != k["chapter"]
+    p.write_text(CHAPTER.replace("import bkediff_minimal.kernels", "import bkediff_minimal.ou"))
+    k2 = ex.execution_key(str(p), "book")
+    assert k2["library"] != k["library"] and k2["key"] != k["key"]
+
+
+def test_the_claim_records_enter_only_the_report_chapters_key(tmp_path, monkeypatch):
+    results = tmp_path / "results"
+    (results / "claims" / "book").mkdir(parents=True)
+    (results / "pusht").mkdir()
+    (results / "pusht" / "runs.json").write_text("{}")
+    monkeypatch.setenv("BKEDIFF_RESULTS", str(results))
+    before = (ex._results_hash(False), ex._results_hash(True))
+    (results / "claims" / "book" / "T1.json").write_text("{}")
+    assert ex._results_hash(False) == before[0] and ex._results_hash(True) != before[1]
+    (results / "pusht" / "runs.json").write_text('{"changed": 1}')
+    assert ex._results_hash(False) != before[0]
+
+
+def test_stored_run_matches_what_mystnb_looks_up_and_carries_its_key(tmp_path):
+    from jupyter_cache import get_cache
+
+    p = _chapter(tmp_path)
+    nb = ex.read_as_mystnb(p)
+    cache = get_cache(str(tmp_path / "cache"))
+    assert ex.cached_key(cache, nb) is None
+    executed = ex.read_as_mystnb(p)
+    code = next(c for c in executed.cells if c.cell_type == "code")
+    code.outputs = [new_output("stream", name="stdout", text="token cached\n")]
+    code.metadata["execution"] = {"iopub.status.idle": "2026-01-01T00:00:00Z"}  # as nbclient adds
+    ex._store(cache, p, executed, "k1", 1.0)
+    assert ex.cached_key(cache, ex.read_as_mystnb(p)) == "k1"
+    ex._store(cache, p, executed, "k2", 1.0)  # a new key replaces the old run
+    assert ex.cached_key(cache, ex.read_as_mystnb(p)) == "k2"
+    assert len(cache.list_cache_records()) == 1
+
+
+def test_order_puts_long_chapters_first_and_the_report_last():
+    order = ex._order(["a", ex.LAST, "b", "c"], {"a": 10.0, "b": 300.0})
+    assert order[0] == "c" and order[1] == "b" and order[-1] == ex.LAST  # unknown counts as long
+
+
+def test_bad_arguments_fail_before_any_work(tmp_path):
+    from bkediff_minimal.errors import UserError
+
+    with pytest.raises(UserError, match="--jobs"):
+        ex.execute_book("book", jobs=0, cache_dir=tmp_path / "c")
+    with pytest.raises(UserError, match="--chapters"):
+        ex.execute_book("book", chapters=["no_such_chapter"], cache_dir=tmp_path / "c")
+    with pytest.raises(UserError, match="--profile"):
+        ex.execute_book("nope", cache_dir=tmp_path / "c")
+    assert not (tmp_path / "c").exists()
+    out = subprocess.run([sys.executable, "-m", "bkediff_minimal", "execute", "--jobs", "0", "--cache",
+                          str(tmp_path / "c")], capture_output=True, text=True)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1 and "--jobs" in out.stderr
+
+
+def test_a_cached_chapter_renders_from_the_cache_without_running(tmp_path):
+    """A one-page Jupyter Book built with BKEDIFF_BOOK_CACHE: the page shows the cached output, not a new run."""
+    jb = Path(sys.executable).with_name("jupyter-book")
+    if not jb.exists():
+        pytest.skip("jupyter-book is not installed next to this Python")
+    book = tmp_path / "book"
+    book.mkdir()
+    p = _chapter(book)
+    (book / "_toc.yml").write_text("format: jb-book\nroot: page\n")
+    (book / "_config.yml").write_text(textwrap.dedent("""\
+        title: t
+        execute:
+          execute_notebooks: force
+        parse:
+          myst_enable_extensions: [amsmath, dollarmath, colon_fence, deflist, substitution]
+        sphinx:
+          extra_extensions: [bkediff_minimal.web.sphinx_book]
+          config:
+            mathjax_path: mathjax/tex-chtml.js
+        """))
+    from jupyter_cache import get_cache
+
+    cache_dir = tmp_path / "cache"
+    executed = ex.read_as_mystnb(p)
+    next(c for c in executed.cells if c.cell_type == "code").outputs = [
+        new_output("stream", name="stdout", text="token from-the-cache\n")]
+    ex._store(get_cache(str(cache_dir)), p, executed, "k", 1.0)
+    env = dict(os.environ, **{ex.CACHE_ENV: str(cache_dir)})
+    out = subprocess.run([str(jb), "build", str(book)], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    html = (book / "_build" / "html" / "page.html").read_text()
+    assert "token from-the-cache" in html
+    # without the variable _config.yml's force executes the page: a fresh token, not the cached one
+    out = subprocess.run([str(jb), "build", str(book), "--all"], capture_output=True, text=True,
+                         env={k: v for k, v in env.items() if k != ex.CACHE_ENV}, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    html = (book / "_build" / "html" / "page.html").read_text()
+    assert "token from-the-cache" not in html and "token " in html
