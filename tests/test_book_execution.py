@@ -96,6 +96,38 @@ def test_order_puts_long_chapters_first_and_the_report_last():
     assert order[0] == "c" and order[1] == "b" and order[-1] == ex.LAST  # unknown counts as long
 
 
+def test_a_chapter_that_reads_another_runs_again_with_it():
+    every = {"11_pusht_training", "12_pusht_residual", "21_wip_forecasting", "22_bottleneck_detection",
+             "23_hj_dispatch", "01_gaussian_measures", ex.LAST}
+    assert ex.with_readers(set(), every) == set()
+    assert ex.with_readers({"01_gaussian_measures"}, every) == {"01_gaussian_measures", ex.LAST}
+    assert ex.with_readers({"22_bottleneck_detection"}, every) == {"22_bottleneck_detection", "23_hj_dispatch",
+                                                                     ex.LAST}
+    assert ex.with_readers({"11_pusht_training"}, every - {ex.LAST}) == {"11_pusht_training", "12_pusht_residual"}
+
+
+def test_expected_times_come_from_the_chapter_times_else_the_claims_run(tmp_path, monkeypatch):
+    import json
+
+    (tmp_path / "claims" / "book").mkdir(parents=True)
+    (tmp_path / "claims" / "book" / "provenance.json").write_text(json.dumps(
+        {"chapters": {"11_pusht_training": {"wall_s": 700.0}, "01_gaussian_measures": {"wall_s": 9.0}}}))
+    (tmp_path / "chapter_times.json").write_text(json.dumps(
+        {"chapters": {"01_gaussian_measures": {"book": {"seconds": 12.0}}}}))
+    monkeypatch.setenv("BKEDIFF_RESULTS", str(tmp_path))
+    assert ex._expected_seconds("book") == {"11_pusht_training": 700.0, "01_gaussian_measures": 12.0}
+
+
+def test_execute_runs_a_chapter_once_then_finds_it_current(tmp_path):
+    first = ex.execute_book("ci", jobs=2, cache_dir=tmp_path / "c", chapters=["00_intro"], log=lambda m: None)
+    entry = first["chapters"]["00_intro"]
+    assert first["ok"] and entry["cached"] is False and entry["seconds"] > 0
+    again = ex.execute_book("ci", jobs=2, cache_dir=tmp_path / "c", chapters=["00_intro"], log=lambda m: None)
+    assert again["ok"] and again["chapters"]["00_intro"] == {"cached": True}
+    assert [r["current"] for r in ex.plan("ci", tmp_path / "c", ["00_intro"])] == [True]
+    assert "cached" in ex.times_table(again)
+
+
 def test_bad_arguments_fail_before_any_work(tmp_path):
     from bkediff_minimal.errors import UserError
 

@@ -202,15 +202,40 @@ def plan(profile: str, cache_dir: str | os.PathLike | None = None,
 
 
 # ------------------------------------------------------------------------------------------------ executing
+def with_readers(stale: set[str], chapters: set[str]) -> set[str]:
+    """`stale` plus the chapters of `chapters` that read what a stale one records (`READS`; the report chapter
+    reads every record): what a chapter reads from another is new when that one runs again."""
+    out = set(stale)
+    changed = True
+    while changed:
+        changed = False
+        for stem, deps in READS.items():
+            if stem in chapters and stem not in out and out & set(deps):
+                out.add(stem)
+                changed = True
+    if out and LAST in chapters:
+        out.add(LAST)
+    return out
+
+
 def _order(stems: list[str], expected: dict[str, float]) -> list[str]:
     """Longest first (`expected` seconds; unknown counts as long), the report chapter last."""
     return sorted(stems, key=lambda s: (s == LAST, -expected.get(s, 600.0)))
 
 
 def _expected_seconds(profile: str) -> dict[str, float]:
+    """Each chapter's last measured wall time in `profile`: ``results/chapter_times.json``, else the claims run's
+    provenance (``results/claims/<profile>/provenance.json``) for the chapters the timing script has not seen."""
     from ..experiments.chapter import load_times
 
     out = {}
+    prov = results_root() / "claims" / profile / "provenance.json"
+    if prov.is_file():
+        try:
+            chapters = json.loads(prov.read_text()).get("chapters", {})
+        except ValueError:  # an unreadable record only costs the order
+            chapters = {}
+        out.update({s: float(e["wall_s"]) for s, e in chapters.items() if isinstance(e.get("wall_s"), (int, float))})
     for stem, entries in load_times().get("chapters", {}).items():
         e = entries.get(profile) or {}
         if isinstance(e.get("seconds"), (int, float)):
@@ -267,12 +292,7 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
     out: dict[str, Any] = {"profile": profile, "cache": str(cache_dir), "ok": True,
                            "chapters": {r["chapter"]: {"cached": r["current"] and not force} for r in rows}}
     keys = {r["chapter"]: r["key"] for r in rows}
-    stale = {r["chapter"] for r in rows if force or not r["current"]}
-    for stem, deps in READS.items():  # what a chapter reads from another is new when that one runs again
-        if stem in keys and stale & set(deps):
-            stale.add(stem)
-    if stale and LAST in keys:  # the report renders every chapter's records
-        stale.add(LAST)
+    stale = with_readers({r["chapter"] for r in rows if force or not r["current"]}, set(keys))
     todo = _order(sorted(stale), _expected_seconds(profile))
     log(f"{len(rows) - len(todo)} of {len(rows)} chapters current in {cache_dir}; executing {len(todo)}"
         + (f", {jobs} at a time" if len(todo) > 1 and jobs > 1 else ""))
