@@ -13,25 +13,20 @@ from nbformat.v4 import new_output
 from bkediff_minimal.experiments.provenance import current_tree
 from bkediff_minimal.web import execution as ex
 
-CHAPTER = textwrap.dedent("""\
-    ---
-    jupytext:
-      text_representation:
-        extension: .md
-        format_name: myst
-    kernelspec:
-      display_name: Python 3
-      language: python
-      name: python3
-    ---
-    # A page
+CODE = 'import secrets\nimport bkediff_minimal.kernels\nprint("token", secrets.token_hex(8))'
 
-    ```{code-cell} ipython3
-    import secrets
-    import bkediff_minimal.kernels
-    print("token", secrets.token_hex(8))
-    ```
-    """)
+
+def _myst(title: str = "A page", code: str = CODE) -> str:
+    """A MyST Markdown notebook of one heading and one code cell, written by jupytext as the chapters are."""
+    import jupytext
+    from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+    nb = new_notebook(cells=[new_markdown_cell(f"# {title}"), new_code_cell(code)],
+                      metadata={"kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"}})
+    return jupytext.writes(nb, fmt="md:myst")
+
+
+CHAPTER = _myst()
 
 
 def _chapter(tmp_path: Path, text: str = CHAPTER) -> Path:
@@ -53,9 +48,9 @@ def test_key_changes_with_the_chapter_the_profile_and_the_imports(tmp_path):
     k = ex.execution_key(str(p), "book")
     assert ex.execution_key(str(p), "book") == k
     assert ex.execution_key(str(p), "ci")["key"] != k["key"]
-    p.write_text(CHAPTER.replace("# A page", "# A page, retitled"))  # prose counts: the page shows it
+    p.write_text(_myst(title="A page, retitled"))  # prose counts: the page shows it
     assert ex.execution_key(str(p), "book")["chapter"] != k["chapter"]
-    p.write_text(CHAPTER.replace("import bkediff_minimal.kernels", "import bkediff_minimal.ou"))
+    p.write_text(_myst(code=CODE.replace("bkediff_minimal.kernels", "bkediff_minimal.ou")))
     k2 = ex.execution_key(str(p), "book")
     assert k2["library"] != k["library"] and k2["key"] != k["key"]
 
