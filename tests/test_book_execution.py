@@ -123,6 +123,42 @@ def test_execute_runs_a_chapter_once_then_finds_it_current(tmp_path):
     assert "cached" in ex.times_table(again)
 
 
+def _fake_run(stem, profile, env, timeout):
+    """Stands in for a chapter's kernel in the scheduling test: logs when it ran, returns the unexecuted page."""
+    import time
+
+    import nbformat
+
+    from bkediff_minimal.experiments.chapter import chapter_path
+
+    log = Path(os.environ["FAKE_RUN_LOG"])
+    t0 = time.time()
+    time.sleep(0.3)
+    with open(log, "a") as f:
+        f.write(f"{stem} {t0} {time.time()}\n")
+    return {"chapter": stem, "seconds": 0.3, "notebook": nbformat.writes(ex.read_as_mystnb(chapter_path(stem)))}
+
+
+def test_schedule_gives_chapter_11_both_slots_and_runs_its_reader_after_it(tmp_path, monkeypatch):
+    monkeypatch.setattr(ex, "_run_one", _fake_run)
+    monkeypatch.setenv("FAKE_RUN_LOG", str(tmp_path / "log"))
+    chapters = ["00_intro", "01_gaussian_measures", "12_pusht_residual", "11_pusht_training", "02_mercer_spectra"]
+    res = ex.execute_book("ci", jobs=2, cache_dir=tmp_path / "c", chapters=chapters, log=lambda m: None)
+    assert res["ok"] and all(not e["cached"] for e in res["chapters"].values())
+    spans = {ln.split()[0]: tuple(map(float, ln.split()[1:])) for ln in (tmp_path / "log").read_text().splitlines()}
+    assert set(spans) == set(chapters)
+    a11, b11 = spans["11_pusht_training"]
+    for stem, (a, b) in spans.items():
+        if stem != "11_pusht_training":
+            assert b <= a11 or a >= b11, f"{stem} ran beside chapter 11"
+    assert spans["12_pusht_residual"][0] >= b11
+    overlap = [(s, t) for s in spans for t in spans
+               if s < t and spans[s][0] < spans[t][1] and spans[t][0] < spans[s][1]]
+    assert overlap, "two one-slot chapters should have run side by side"
+    again = ex.execute_book("ci", jobs=2, cache_dir=tmp_path / "c", chapters=chapters, log=lambda m: None)
+    assert all(e == {"cached": True} for e in again["chapters"].values())
+
+
 def test_bad_arguments_fail_before_any_work(tmp_path):
     from bkediff_minimal.errors import UserError
 

@@ -38,6 +38,10 @@ READS = {
     "23_hj_dispatch": ("21_wip_forecasting", "22_bottleneck_detection"),
     "12_pusht_residual": ("11_pusht_training",),  # its residuals are of chapter 11's live policies
 }
+# Chapters that run several processes themselves take that many of the `jobs` slots: chapter 11 trains its two
+# live policies side by side, one core each, so nothing else runs beside it (a third process would slow the
+# chapter that the residual chapter waits for).
+SLOTS = {"11_pusht_training": 2}
 LAST = "90_report"  # renders every chapter's claim records: after all of them
 # results/ parts a chapter does not read as input: the claim records the chapters themselves write while they run
 # (the report chapter reads them, and it runs after every chapter that writes them)
@@ -293,7 +297,8 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
                            "chapters": {r["chapter"]: {"cached": r["current"] and not force} for r in rows}}
     keys = {r["chapter"]: r["key"] for r in rows}
     stale = with_readers({r["chapter"] for r in rows if force or not r["current"]}, set(keys))
-    todo = _order(sorted(stale), _expected_seconds(profile))
+    expected = _expected_seconds(profile)
+    todo = _order(sorted(stale), expected)
     log(f"{len(rows) - len(todo)} of {len(rows)} chapters current in {cache_dir}; executing {len(todo)}"
         + (f", {jobs} at a time" if len(todo) > 1 and jobs > 1 else ""))
     env = {"BKEDIFF_PROGRESS": os.environ.get("BKEDIFF_PROGRESS", "0"),
@@ -302,17 +307,21 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
         env["OMP_NUM_THREADS"] = os.environ.get("OMP_NUM_THREADS", "1")
     pending, running, done = list(todo), {}, set(every) - set(todo)
 
+    def slots(stem: str) -> int:
+        return min(SLOTS.get(stem, 1), jobs)
+
     def ready(stem: str) -> bool:
         deps = set(every) - {LAST} if stem == LAST else set(READS.get(stem, ()))
         return not (deps & (set(todo) - done))
 
     with ProcessPoolExecutor(max_workers=max(1, min(jobs, len(todo) or 1))) as pool:
         while pending or running:
-            while len(running) < jobs and (nxt := next((s for s in pending if ready(s)), None)):
+            while (nxt := next((s for s in pending if ready(s)), None)) and \
+                    (not running or sum(map(slots, running.values())) + slots(nxt) <= jobs):
                 pending.remove(nxt)
                 if nxt == LAST:  # its key covers the records the chapters just wrote
                     keys[nxt] = execution_key(nxt, profile)["key"]
-                log(f"  {nxt} ...")
+                log(f"  {nxt} ..." + (f" (last measured: {expected[nxt]:.0f} s)" if nxt in expected else ""))
                 running[pool.submit(_run_one, nxt, profile, env, timeout)] = nxt
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in finished:
