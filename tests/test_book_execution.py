@@ -159,6 +159,27 @@ def test_schedule_gives_chapter_11_both_slots_and_runs_its_reader_after_it(tmp_p
     assert all(e == {"cached": True} for e in again["chapters"].values())
 
 
+def _fake_fail(stem, profile, env, timeout):
+    if stem == "01_gaussian_measures":
+        return {"chapter": stem, "seconds": 0.1, "error": "CellExecutionError: ValueError: broken on purpose"}
+    return _fake_run(stem, profile, env, timeout)
+
+
+def test_a_failing_chapter_is_named_and_the_others_are_kept(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(ex, "_run_one", _fake_fail)
+    monkeypatch.setenv("FAKE_RUN_LOG", str(tmp_path / "log"))
+    args = ["execute", "--profile", "ci", "--cache", str(tmp_path / "c"), "--chapters", "00_intro",
+            "01_gaussian_measures"]
+    from bkediff_minimal.cli import main
+
+    assert main(args) == 1
+    out, err = capsys.readouterr()
+    assert "01_gaussian_measures: FAILED" in out and "broken on purpose" in out
+    assert err.strip() == "error: 1 chapter(s) failed: 01_gaussian_measures"
+    current = {r["chapter"]: r["current"] for r in ex.plan("ci", tmp_path / "c", ["00_intro", "01_gaussian_measures"])}
+    assert current == {"00_intro": True, "01_gaussian_measures": False}
+
+
 def test_bad_arguments_fail_before_any_work(tmp_path):
     from bkediff_minimal.errors import UserError
 

@@ -22,6 +22,7 @@ import functools
 import hashlib
 import json
 import os
+import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -371,9 +372,10 @@ def _run(args) -> int:
     if args.times:
         Path(args.times).parent.mkdir(parents=True, exist_ok=True)
         Path(args.times).write_text(json.dumps(res, indent=1) + "\n")
-    if not res["ok"]:
+    if not res["ok"]:  # each failure was named above with its cell's error; the others are cached
         failed = [s for s, e in res["chapters"].items() if "error" in e]
-        raise RuntimeError(f"chapters failed: {', '.join(failed)} (see above)")
+        print(f"error: {len(failed)} chapter(s) failed: {', '.join(failed)}", file=sys.stderr, flush=True)
+        return 1
     return 0
 
 
