@@ -28,7 +28,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any, Callable
 
-from ..errors import UserError, check_int
+from ..errors import UserError, check_int, check_output_path
 from ..paths import repo_root, results_root
 
 CACHE_ENV = "BKEDIFF_BOOK_CACHE"
@@ -288,8 +288,8 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
         unknown = [c for c in chapters if c not in every]
         if unknown:
             raise UserError("not a chapter of the book that runs code", "--chapters", " ".join(unknown),
-                            "some of " + ", ".join(every))
-    cache_dir = Path(cache_dir or default_cache_dir(profile))
+                            f"stems of the {len(every)} chapters of _toc.yml with code ({every[0]} ... {every[-1]})")
+    cache_dir = check_output_path("--cache", cache_dir or default_cache_dir(profile), directory=True)
     cache_dir.parent.mkdir(parents=True, exist_ok=True)
     cache = get_cache(str(cache_dir))
     t_start = time.perf_counter()
@@ -366,6 +366,8 @@ def _args(p) -> None:
 
 
 def _run(args) -> int:
+    if args.times:  # refused before hours of execution, not after
+        check_output_path("--times", args.times)
     res = execute_book(args.profile, jobs=args.jobs, cache_dir=args.cache, chapters=args.chapters,
                        timeout=args.timeout, force=args.force)
     print(times_table(res))
