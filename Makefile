@@ -45,8 +45,11 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# Two workers (pytest-xdist), a test module at a time on each: a module's fixtures are built once, on one worker.
+# UNIT_JOBS=0 runs them in this process, one after the other.
+UNIT_JOBS ?= 2
 unit: $(STAMP)
-	$(BIN)/python -m pytest tests
+	$(BIN)/python -m pytest tests $(if $(filter 0,$(UNIT_JOBS)),,-n $(UNIT_JOBS) --dist loadscope)
 
 notebooks: $(STAMP)
 	BKEDIFF_PROFILE=ci $(BIN)/python tests/run_notebooks.py

@@ -162,6 +162,9 @@ CLI_CASES = [
     ("study-max-minutes-nan", "pusht-study --profile ci --max-minutes nan --root {tmp}/study", E, 2, "--max-minutes",
      ("{tmp}/study",)),
     ("study-profile-bogus", "pusht-study --profile bogus", E, 2, "--profile", ()),
+    ("study-units-bogus", "pusht-study --profile ci --units white-mse:0,bogus:1 --root {tmp}/study", E, 2, "--units",
+     ("{tmp}/study",)),
+    ("study-units-empty", "pusht-study --profile ci --units , --root {tmp}/study", E, 2, "--units", ("{tmp}/study",)),
     # pusht-switch: a truncated shipped weight with 2 workers (used to hang), missing weights, bad profile
     ("switch-weights-truncated", "pusht-switch --profile ci", {"BKEDIFF_RESULTS": "{f:results_trunc}"}, 2,
      "colored-cm.pt", ()),

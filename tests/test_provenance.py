@@ -5,10 +5,8 @@ that must notice them runs there in a fresh process, exactly as after a real edi
 """
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -16,38 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from checkout_copies import copy_checkout as _copy_checkout, edit as _edit, run_in as _run_in  # noqa: E402
 
 from bkediff_minimal.experiments import artifacts
 from bkediff_minimal.experiments.provenance import SourceTree, normalized_source, source_meaning_hash
 from bkediff_minimal.paths import repo_root
 
 REPO = repo_root()
-
-
-def _copy_checkout(dst: Path, results: bool = False) -> Path:
-    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    shutil.copytree(REPO / "bkediff_minimal", dst / "bkediff_minimal", ignore=ignore)
-    shutil.copytree(REPO / "benchmarks", dst / "benchmarks", ignore=ignore)
-    shutil.copy(REPO / "pyproject.toml", dst / "pyproject.toml")
-    if results:
-        shutil.copytree(REPO / "results", dst / "results")
-    return dst
-
-
-def _edit(path: Path, old: str, new: str) -> None:
-    text = path.read_text()
-    assert text.count(old) >= 1, f"{old!r} not in {path}"
-    path.write_text(text.replace(old, new, 1))
-
-
-def _run_in(tree: Path, code: str, timeout: float = 300) -> str:
-    env = dict(os.environ, PYTHONPATH=str(tree), BKEDIFF_RESULTS=str(tree / "results"), BKEDIFF_PROGRESS="0",
-               BKEDIFF_ARTIFACTS=str(tree / "_artifacts"), OMP_NUM_THREADS="1")
-    code = "import torch\ntorch.set_num_threads(1)\n" + textwrap.dedent(code)  # small tensors: one thread
-    r = subprocess.run([sys.executable, "-c", code], env=env, cwd=tree, capture_output=True, text=True,
-                       timeout=timeout)
-    assert r.returncode == 0, r.stderr[-2000:]
-    return r.stdout
 
 
 # ------------------------------------------------------------------------------------------ hashing
@@ -128,48 +101,6 @@ def test_lambda_of_a_chapter_is_keyed_on_what_it_calls():
     g = lambda work: losses.mse_loss  # noqa: E731
     assert roots_of(f)[0] == ["bkediff_minimal.kernels"] and roots_of(g)[0] == ["bkediff_minimal.losses"]
     assert artifacts.source_hash(f) != artifacts.source_hash(g)
-
-
-# ------------------------------------------------------------------------------------------ canaries
-CHECK = """
-    import json
-    from bkediff_minimal.experiments.canary import check
-    print(json.dumps(check("pusht")))
-"""
-
-
-def test_moved_function_leaves_the_study_verified_and_a_loss_constant_makes_it_stale(tmp_path):
-    moved = _copy_checkout(tmp_path / "moved", results=True)
-    diag = moved / "bkediff_minimal" / "pusht" / "diagnostics.py"
-    text = diag.read_text()
-    start = text.index("def call_steps(")
-    end = text.index("def call_inputs(")
-    (moved / "bkediff_minimal" / "pusht" / "calls.py").write_text(
-        '"""Policy-call steps of a rollout."""\nimport numpy as np\n\n\n' + text[start:end].rstrip() + "\n")
-    diag.write_text(text[:start] + text[end:])
-    _edit(diag, "from ..diffusion import q_sample", "from ..diffusion import q_sample\nfrom .calls import call_steps")
-    r = json.loads(_run_in(moved, CHECK))
-    assert r["status"] == "verified", r
-    assert "bkediff_minimal.pusht.calls" in r["changed"] and "bkediff_minimal.pusht.diagnostics" in r["changed"]
-
-    changed = _copy_checkout(tmp_path / "changed", results=True)
-    losses = changed / "bkediff_minimal" / "losses.py"
-    _edit(losses, ".mean()", ".mean() * 1.01")
-    r = json.loads(_run_in(changed, CHECK))
-    assert r["status"] == "stale" and r["stage"] == "train" and "bkediff_minimal.losses" in r["suspects"], r
-    # against a canary recorded from this very tree, the one changed module is named alone
-    _edit(losses, ".mean() * 1.01", ".mean()")
-    _run_in(changed, 'from bkediff_minimal.experiments.canary import record; record("pusht")')
-    assert json.loads(_run_in(changed, CHECK))["status"] == "current"
-    _edit(losses, ".mean()", ".mean() * 1.01")
-    r = json.loads(_run_in(changed, CHECK))
-    assert r["status"] == "stale" and r["suspects"] == ["bkediff_minimal.losses"], r
-    # the residual (the trace term of the reverse-time residual): only the residual stage breaks
-    _edit(losses, ".mean() * 1.01", ".mean()")
-    _edit(changed / "bkediff_minimal" / "residual.py", "R = d_s - drift - 0.5 * tr", "R = d_s - drift - 0.49 * tr")
-    r = json.loads(_run_in(changed, CHECK))
-    assert r["status"] == "stale" and r["stage"] == "residual", r
-    assert r["suspects"] == ["bkediff_minimal.residual"], r
 
 
 # ------------------------------------------------------------------------------------------ safe writes

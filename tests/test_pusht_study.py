@@ -167,6 +167,36 @@ def test_record_round_trip(ci_study, tmp_path, monkeypatch):
     np.testing.assert_allclose(res["max_reward"], unit["eval"][w["sampler"]]["max_reward"], atol=1e-5)
 
 
+def test_a_unit_trained_again_compares_identical_with_the_record(ci_study, tmp_path, monkeypatch):
+    """Training a recorded unit again (same config, one thread) reproduces it bit for bit, which is what lets the
+    protocol re-evaluate recorded units whose weights were not shipped; a changed reading is reported."""
+    import dataclasses
+    import json
+
+    from bkediff_minimal.pusht.study_record import compare_recorded, format_comparison
+
+    cfg, root, _ = ci_study
+    monkeypatch.setenv("BKEDIFF_RESULTS", str(tmp_path / "results"))
+    study_report.record(cfg, root, profile="ci")
+    rows = compare_recorded(cfg, root)
+    assert [r["unit"] for r in rows] == ["white-mse-s0", "colored-cm-s0"]
+    assert all(r["identical"] and r["state"] == "done" for r in rows), format_comparison(rows)
+    assert {"history", f"max_reward {cfg.samplers[0]}", "rev_episode"} <= set(rows[0]["diffs"])
+
+    again = tmp_path / "again"  # one unit trained again in another work folder
+    assert study.run_plan(dataclasses.replace(cfg, plan=("colored-cm:0",)), again, log=lambda s: None) == 1
+    (row,) = compare_recorded(cfg, again)
+    assert row["unit"] == "colored-cm-s0" and row["identical"], format_comparison([row])
+
+    tj = again / "colored-cm-s0" / "train.json"
+    t = json.loads(tj.read_text())
+    t["history"]["val_mse"][-1] += 1e-3
+    tj.write_text(json.dumps(t))
+    (row,) = compare_recorded(cfg, again)
+    assert not row["identical"] and row["diffs"]["history"] > 0
+    assert "DIFFERS (largest: history" in format_comparison([row])
+
+
 def test_record_refuses_empty(tmp_path):
     with pytest.raises(ValueError, match="no finished unit"):
         study_report.record(PushTStudyConfig.for_profile("ci"), tmp_path, profile="ci")

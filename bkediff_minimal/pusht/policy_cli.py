@@ -256,8 +256,36 @@ def _study_args(p: argparse.ArgumentParser) -> None:
                         "trained data parallel over all GPUs (torchrun). Without a GPU: --jobs CPU workers, or one "
                         "unit across --jobs gloo processes (default per-device)")
     p.add_argument("--gpus", type=int, default=None, help="GPUs to use (default: every visible one; 0: the CPU)")
+    p.add_argument("--units", default=None,
+                   help="train only these units of the plan, comma-separated <arm>:<seed> (default: the whole plan; "
+                        "the study is recorded once every unit of the plan is done)")
+    p.add_argument("--compare-recorded", action="store_true",
+                   help="compare every finished unit of the work folder with the recorded study (results/pusht/): "
+                        "training history and per-episode rewards, and exit")
     p.add_argument("--unit", default=None, help=argparse.SUPPRESS)  # a worker's job: this one unit
     p.add_argument("--device", default=None, help=argparse.SUPPRESS)  # a worker's device
+
+
+def _plan_subset(cfg, units: str):
+    """`cfg` with its plan cut to `units` (comma-separated <arm>:<seed>, each a unit of the plan, in plan order)."""
+    import dataclasses
+
+    from .study import parse_unit
+
+    want = [u.strip() for u in units.split(",") if u.strip()]
+    plan = {parse_unit(u): u for u in cfg.plan}
+    for u in want:
+        try:
+            key = parse_unit(u)
+        except ValueError:
+            key = None
+        if key not in plan:
+            raise UserError(f"{u!r} is not a unit of the plan", "--units", units,
+                            "comma-separated units of the plan: " + ",".join(cfg.plan))
+    if not want:
+        raise UserError("no unit named", "--units", units, "comma-separated units of the plan, e.g. " + cfg.plan[0])
+    keys = {parse_unit(u) for u in want}
+    return dataclasses.replace(cfg, plan=tuple(u for k, u in plan.items() if k in keys))
 
 
 def _study_unit(cfg, root: Path, args: argparse.Namespace) -> int:
@@ -293,6 +321,13 @@ def _study_run(args: argparse.Namespace) -> int:
     profile = args.profile or current_profile()
     cfg = PushTStudyConfig.for_profile(profile)
     root = Path(args.root) if args.root else study_root(profile)
+    work_cfg = cfg if args.units is None else _plan_subset(cfg, args.units)
+    if args.compare_recorded:
+        from .study_record import compare_recorded, format_comparison
+
+        rows = compare_recorded(cfg, root)
+        print(format_comparison(rows))
+        return 0 if all(r["identical"] for r in rows) else 1
     if args.status:
         for row in plan_status(cfg, root):
             print(f"{row['unit']:24s} {row['state']:8s} {'' if row['step'] is None else 'step ' + str(row['step'])}")
@@ -306,6 +341,8 @@ def _study_run(args: argparse.Namespace) -> int:
     if args.unit is not None:
         return _study_unit(cfg, root, args)
     print(cfg.describe(profile))
+    if work_cfg is not cfg:
+        print(f"units of this call: {', '.join(work_cfg.plan)}")
     print(f"work folder: {root} (rerun the same command to resume; --status shows progress)", flush=True)
     import os
 
@@ -321,10 +358,10 @@ def _study_run(args: argparse.Namespace) -> int:
         device = args.device or workers[0].device
         if device == "cpu":
             torch.set_num_threads(1)
-        run_plan(cfg, root, max_wall_s=max_wall_s, device=device)
+        run_plan(work_cfg, root, max_wall_s=max_wall_s, device=device)
     elif len(workers) == 1:  # --placement across: one unit at a time over all devices
         print(f"placement across: each unit trains on {workers[0].nproc} x {workers[0].device}", flush=True)
-        run_plan_across(cfg, root, profile, workers[0], max_wall_s=max_wall_s)
+        run_plan_across(work_cfg, root, profile, workers[0], max_wall_s=max_wall_s)
     else:  # workers side by side, one per GPU (or --jobs on the CPU)
         if gpus:
             print(f"placement per-device: {len(workers)} workers, one per GPU", flush=True)
@@ -332,6 +369,8 @@ def _study_run(args: argparse.Namespace) -> int:
                "--root", str(root), "--no-record"]
         if args.max_minutes is not None:
             cmd += ["--max-minutes", str(args.max_minutes)]
+        if args.units is not None:
+            cmd += ["--units", args.units]
         procs = [subprocess.Popen(cmd + ["--device", w.device], env={**os.environ, **w.env}) for w in workers]
         codes = [p.wait() for p in procs]
         if any(codes):

@@ -212,3 +212,81 @@ def recorded_study() -> dict | None:
             "samplers": rec["config"]["samplers"], "score_steps": ss, "max_steps": rec["config"]["max_steps"],
             "episodes": ep, "summary": rec, "provenance": rec["provenance"], "weights": rec["weights"],
             "stale": rec["stale"]}
+
+
+# ------------------------------------------------------------------- a retrained unit against the record
+def _max_abs_diff(a, b) -> float:
+    """Largest |a - b| over two equal-length sequences of numbers (NaN where both are NaN counts as equal);
+    inf when the lengths differ."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape:
+        return float("inf")
+    both_nan = np.isnan(a) & np.isnan(b)
+    d = np.abs(np.where(both_nan, 0.0, a - b))
+    return float(np.max(d)) if d.size else 0.0
+
+
+def compare_recorded(cfg: PushTStudyConfig, root: str | Path | None = None) -> list[dict]:
+    """Every unit of `cfg`'s plan trained in `root` (default the study's work folder) against the recorded study.
+
+    A unit trained again on this machine with the recorded config should reproduce the recorded one bit for bit
+    (one thread, the same seeds; training on the CPU is deterministic), which makes its weights the recorded
+    unit's weights. Per unit that the record holds and `root` has started: the largest absolute difference of
+    the training history (every key but the wall time, every epoch reached so far: a unit still training is
+    compared on its checkpoint's prefix), and for a finished unit of the per-episode max reward of every sampler
+    and of the per-episode residuals (rounded first to the precision the record keeps them at, float32).
+    'identical' is True when every difference is exactly 0.
+    """
+    import torch
+
+    rec = load_recorded()
+    if rec is None:
+        raise FileNotFoundError(f"no recorded study under {results_root() / EXPERIMENT}")
+    root = Path(root) if root is not None else study_root("full")
+    recorded = {u["name"]: u for u in rec["units"]}
+    ep, S = rec["episodes"], rec["sampler"]
+    rows = []
+    for unit in cfg.plan:
+        arm, seed = unit.rsplit(":", 1)
+        name = f"{arm}-s{int(seed)}"
+        work = root / name
+        if name not in recorded or not work.is_dir():
+            continue
+        rec_hist = rec["curves"][name]["history"]
+        if (work / "train.json").exists():
+            hist, state = json.loads((work / "train.json").read_text())["history"], "trained"
+        elif (work / "ckpt.pt").exists():
+            hist, state = torch.load(work / "ckpt.pt", weights_only=False)["history"], "training"
+        else:
+            continue
+        n = len(hist["step"])
+        if n == 0:
+            continue
+        diffs = {"history": max(_max_abs_diff(hist[k][:n], rec_hist[k][:n]) for k in rec_hist
+                                if k != "wall_s")}  # the clock is the one reading that may differ
+        if (work / "done").exists():
+            state = "done"
+            for s in recorded[name]["eval"]:
+                mine = json.loads((work / f"eval_{s}.json").read_text())["max_reward"]
+                theirs = ep[f"{name}/max_reward"] if s == S else ep[f"{name}/{s}/max_reward"]
+                diffs[f"max_reward {s}"] = _max_abs_diff(np.asarray(mine).astype(theirs.dtype), theirs)
+            diag = json.loads((work / "diag.json").read_text())
+            for k in ("rev", "rev_cm", "fwd"):
+                theirs = ep[f"{name}/{k}_episode"]
+                diffs[f"{k}_episode"] = _max_abs_diff(np.asarray(diag[f"{k}_episode"]).astype(theirs.dtype), theirs)
+        rows.append(dict(unit=name, state=state, epochs=n, epochs_recorded=len(rec_hist["step"]), diffs=diffs,
+                         identical=all(v == 0.0 for v in diffs.values())))
+    return rows
+
+
+def format_comparison(rows: list[dict]) -> str:
+    """One line per compared unit (`compare_recorded`)."""
+    if not rows:
+        return "no unit of the recorded study has been trained in this work folder"
+    lines = []
+    for r in rows:
+        worst = max(r["diffs"].items(), key=lambda kv: kv[1])
+        what = "identical" if r["identical"] else f"DIFFERS (largest: {worst[0]} by {worst[1]:.3g})"
+        lines.append(f"{r['unit']:22s} {r['state']:8s} epochs {r['epochs']}/{r['epochs_recorded']}: {what}; compared "
+                     + ", ".join(r["diffs"]))
+    return "\n".join(lines)
