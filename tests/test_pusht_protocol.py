@@ -52,3 +52,42 @@ def test_protocol_ci_run_both_conventions(monkeypatch):
     assert len(pairwise(res, cfg, "dp")) == 1
     with pytest.raises(ValueError, match="arms"):
         ProtocolConfig(arms=("nope",))
+
+
+def test_units_trained_again_are_scored_and_each_policy_is_cached_alone(tmp_path, monkeypatch):
+    """A recorded unit without shipped weights is scored from weights trained again once they compare identical
+    with the record; a unit not trained again is named with the command that trains it; adding a unit evaluates
+    only that unit (the other policies' episodes come from the cache)."""
+    import dataclasses
+
+    from bkediff_minimal.pusht import protocol, study, study_report
+    from bkediff_minimal.pusht.study_plan import PushTStudyConfig
+
+    monkeypatch.setenv("BKEDIFF_RESULTS", str(tmp_path / "results"))
+    scfg = dataclasses.replace(PushTStudyConfig.for_profile("ci"), plan=("white-mse:0", "colored-cm:0", "white-mse:1"),
+                               samplers=("ddim3-eta1",), residual_steps=(10,))
+    root = tmp_path / "study"
+    assert study.run_plan(scfg, root, log=lambda s: None) == 3
+    study_report.record(scfg, root, profile="ci")
+    shipped = {w["unit"] for w in study_report.load_recorded()["weights"].values()}
+    extra = next(u for u in ("white-mse-s0", "white-mse-s1") if u not in shipped)  # the white-MSE seed not shipped
+
+    base = dataclasses.replace(ProtocolConfig.for_profile("ci"), n_episodes=2, max_steps=16, sampler="ddim3-eta1")
+    with pytest.raises(FileNotFoundError, match=f"{extra}.*pusht-study --profile full --units white-mse:"):
+        protocol.unit_weights(dataclasses.replace(base, units=("all",)), tmp_path / "empty")
+    assert protocol.unit_weights(dataclasses.replace(base, units=("all",)), root) == {extra: root / extra / "policy.pt"}
+
+    calls = []
+    real = protocol.evaluate
+    monkeypatch.setattr(protocol, "evaluate", lambda *a, **k: calls.append(k["desc"]) or real(*a, **k))
+    arms_only = evaluate_protocol(base)
+    assert len(calls) == len(base.arms) * len(base.conventions)
+    calls.clear()
+    with_unit = evaluate_protocol(dataclasses.replace(base, units=("all",)), work_root=root)
+    assert sorted(calls) == sorted(f"{extra} ({c} seeds)" for c in base.conventions)  # only the new unit ran
+    for k, v in arms_only.items():
+        if k != "wall_s":
+            np.testing.assert_array_equal(with_unit[k], v)
+    rows = protocol_table(with_unit, dataclasses.replace(base, units=("all",)))
+    assert [r["arm"] for r in rows] == [*base.arms, extra]
+    assert f"| {extra} |" in format_table(rows, base.conventions)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ..errors import check_int, check_output_path
+from ..errors import UserError, check_int, check_output_path
 from .cli_checks import MAX_EPISODES, MAX_STEPS, MAX_WORKERS, PROFILES, check_eval_args
 
 
@@ -106,14 +106,28 @@ def _protocol_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", default=None, choices=PROFILES,
                    help="profile of the ProtocolConfig (default: BKEDIFF_PROFILE)")
     p.add_argument("--record", action="store_true", help="write results/pusht_protocol/ (the recorded run)")
+    p.add_argument("--units", default=None,
+                   help="units of the recorded study to score besides the shipped arms, comma-separated "
+                        "<arm>:<seed>, 'all' or 'none' (default: the profile's; full: all), from weights trained "
+                        "again with pusht-study --units")
 
 
 def _protocol_run(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from ..experiments.config import current_profile
     from . import protocol
 
     profile = args.profile or current_profile()
     cfg = protocol.ProtocolConfig.for_profile(profile)
+    if args.units is not None:
+        want = [u.strip() for u in args.units.split(",") if u.strip()]
+        try:
+            cfg = dataclasses.replace(cfg, units=() if want == ["none"] else tuple(want))
+        except ValueError as e:
+            raise UserError(str(e), "--units", args.units, "comma-separated <arm>:<seed>, 'all' or 'none'") from None
+        if not want:
+            raise UserError("no unit named", "--units", args.units, "comma-separated <arm>:<seed>, 'all' or 'none'")
     print(cfg.describe(profile))
     if args.record:
         print("wrote", protocol.record(cfg, profile))

@@ -7,10 +7,19 @@ recorded study (`results/pusht/weights/`) on `n_episodes` episodes under both co
 with a percentile-bootstrap confidence interval of the mean score, and compares arms *paired* over the same
 episodes (the same start states and the same per-episode sampler seeds).
 
+The recorded study's other units (its remaining seeds and mixed arms) shipped no weights, but training on the CPU
+is deterministic: a unit trained again with ``pusht-study --profile full --units <arm>:<seed>`` reproduces the
+recorded one bit for bit (`study_record.compare_recorded` checks the training history, the per-episode rewards
+and the residuals), so its weights are the recorded unit's. `units` names such units (``'all'``: every unit of
+the recorded study that is not a shipped arm's); each is scored like a shipped policy once it compares identical.
+Every (policy, convention) evaluation is cached on its own, keyed on the weight file, so adding a unit scores
+only that unit.
+
 ``python -m bkediff_minimal pusht-protocol --profile full --record`` writes ``results/pusht_protocol/``.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +35,7 @@ from ..paths import repo_root, results_root
 from .env import SEED_CONVENTIONS
 from .evaluate import EVAL_SEED_START, PushTEvalConfig, evaluate
 from .policy import policy_factory
-from .study import parse_sampler
+from .study import parse_sampler, parse_unit, study_root, unit_name
 
 EXPERIMENT = "pusht_protocol"
 SHIPPED_ARMS = ("white-mse", "colored-mse", "colored-cm-xi", "colored-cm")
@@ -59,6 +68,7 @@ class ProtocolConfig(ExperimentConfig):
     """Which shipped policies, how many episodes, which seed conventions and sampler."""
 
     arms: tuple = SHIPPED_ARMS
+    units: tuple = ()  # other units of the recorded study ('arm:seed', or 'all'), from weights trained again
     n_episodes: int = 200
     max_steps: int = 300
     conventions: tuple = SEED_CONVENTIONS
@@ -68,11 +78,15 @@ class ProtocolConfig(ExperimentConfig):
     batch_size: int = 50
     SIZES: ClassVar[dict] = {"ci": dict(arms=("white-mse", "colored-cm"), n_episodes=4, max_steps=24, n_workers=1,
                                         batch_size=4),
-                             "book": {}, "full": {}, "paper": dict(n_episodes=500)}
+                             "book": {}, "full": dict(units=("all",)), "paper": dict(n_episodes=500, units=("all",))}
 
     def __post_init__(self):
         object.__setattr__(self, "arms", tuple(self.arms))
         object.__setattr__(self, "conventions", tuple(self.conventions))
+        object.__setattr__(self, "units", tuple(self.units))
+        for u in self.units:
+            if u != "all":
+                parse_unit(u)
         if not self.arms or any(a not in SHIPPED_ARMS for a in self.arms):
             raise ValueError(f"arms={self.arms!r}; expected shipped arms among {SHIPPED_ARMS}")
         if not self.conventions or any(c not in SEED_CONVENTIONS for c in self.conventions):
@@ -86,34 +100,91 @@ def weights_dir() -> Path:
     return results_root() / "pusht" / "weights"
 
 
-def evaluate_protocol(cfg: ProtocolConfig, show_progress: bool = False) -> dict:
-    """Per (arm, convention): the per-episode max reward and success (cached on config, code and the weights)."""
-    sp = parse_sampler(cfg.sampler)
+def _sha(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def unit_weights(cfg: ProtocolConfig, work_root: str | Path | None = None) -> dict[str, Path]:
+    """The weight file of every unit of ``cfg.units`` ({unit name: policy.pt}), trained again in `work_root`
+    (default the recorded study's work folder) and found identical to the record (`study_record.compare_recorded`).
+
+    'all' stands for every unit of the recorded study but the shipped arms' own. A shipped unit is skipped (it is
+    scored as its arm). Raises FileNotFoundError naming every unit that has no identical weights yet, with the
+    command that trains them.
+    """
+    if not cfg.units:
+        return {}
+    from .study_plan import PushTStudyConfig
+    from .study_record import compare_recorded, load_recorded
+
+    rec = load_recorded()
+    if rec is None:
+        raise FileNotFoundError(f"no recorded study under {results_root() / 'pusht'}: units need its record")
+    shipped = {w["unit"] for w in rec.get("weights", {}).values()}
+    recorded = [u["name"] for u in rec["units"]]
+    names = []
+    for u in cfg.units:
+        for n in (recorded if u == "all" else [unit_name(*parse_unit(u))]):
+            if n not in recorded:
+                raise ValueError(f"unit {n!r} is not in the recorded study (it has {', '.join(recorded)})")
+            if n not in shipped and n not in names:
+                names.append(n)
+    root = Path(work_root) if work_root is not None else study_root("full")
+    plan = tuple(f"{n.rsplit('-s', 1)[0]}:{n.rsplit('-s', 1)[1]}" for n in names)
+    same = {r["unit"]: r for r in compare_recorded(PushTStudyConfig(plan=plan), root)}
+    missing = [n for n in names if not (n in same and same[n]["state"] == "done" and same[n]["identical"])]
+    if missing:
+        units = ",".join(f"{n.rsplit('-s', 1)[0]}:{n.rsplit('-s', 1)[1]}" for n in missing)
+        raise FileNotFoundError(f"no weights identical to the record for {len(missing)} unit(s) in {root}: "
+                                f"{', '.join(missing)}; train them again with `python -m bkediff_minimal pusht-study "
+                                f"--profile full --units {units}` (then check with --compare-recorded)")
+    return {n: root / n / "policy.pt" for n in names}
+
+
+def policies(cfg: ProtocolConfig, work_root: str | Path | None = None) -> dict[str, Path]:
+    """Every policy the protocol scores: {'<arm>': shipped weights} for ``cfg.arms``, then {'<arm>-s<seed>':
+    weights trained again} for ``cfg.units`` (`unit_weights`)."""
     paths = {a: weights_dir() / f"{a}.pt" for a in cfg.arms}
     for a, p in paths.items():
         if not p.is_file():
             raise FileNotFoundError(f"no shipped weights for arm {a!r} at {p}")
+    return {**paths, **unit_weights(cfg, work_root)}
 
-    def compute(work: Path) -> dict:
-        out: dict = {"wall_s": {}}
-        for conv in cfg.conventions:
-            ecfg = PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, seed_start=cfg.seed_start,
-                                   n_workers=cfg.n_workers, seed_convention=conv, batch_size=cfg.batch_size)
-            for a in cfg.arms:
-                r = evaluate(policy_factory(paths[a], sp["sampler"], sp["num_inference_steps"], sp["ddim_eta"]),
-                             ecfg, desc=f"{a} ({conv} seeds)")
-                out[f"{a}/{conv}/max_reward"] = np.asarray(r["max_reward"], float)
-                out[f"{a}/{conv}/success"] = np.asarray(r["success"], bool)
-                out["wall_s"][f"{a}/{conv}"] = r["wall_s"]
-        return out
 
-    return cached(f"{EXPERIMENT}", cfg, compute, inputs=paths.values())
+def evaluate_protocol(cfg: ProtocolConfig, show_progress: bool = False, work_root: str | Path | None = None) -> dict:
+    """Per (policy, convention): the per-episode max reward and success, keys ``'<policy>/<convention>/...'``
+    (`policies`: the shipped arms, then the units); each cached on its own (the episodes, sampler and the weight
+    file's hash), and ``'wall_s'`` per (policy, convention)."""
+    sp = parse_sampler(cfg.sampler)
+    common = {k: v for k, v in json.loads(cfg.to_json()).items() if k not in ("arms", "units", "conventions")}
+    out: dict = {"wall_s": {}}
+    paths = policies(cfg, work_root)  # every weight file first: a missing one fails before any episode runs
+    for conv in cfg.conventions:
+        ecfg = PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, seed_start=cfg.seed_start,
+                               n_workers=cfg.n_workers, seed_convention=conv, batch_size=cfg.batch_size)
+        for name, path in paths.items():
+            def compute(work: Path, name=name, path=path, ecfg=ecfg, conv=conv) -> dict:
+                r = evaluate(policy_factory(path, sp["sampler"], sp["num_inference_steps"], sp["ddim_eta"]),
+                             ecfg, desc=f"{name} ({conv} seeds)")
+                return {"max_reward": np.asarray(r["max_reward"], float), "success": np.asarray(r["success"], bool),
+                        "wall_s": r["wall_s"]}
+
+            r = cached(EXPERIMENT, {"protocol": common, "convention": conv, "weights": _sha(path)}, compute,
+                       inputs=[path])
+            out[f"{name}/{conv}/max_reward"] = np.asarray(r["max_reward"], float)
+            out[f"{name}/{conv}/success"] = np.asarray(r["success"], bool)
+            out["wall_s"][f"{name}/{conv}"] = float(r["wall_s"])
+    return out
 
 
 def protocol_table(res: dict, cfg: ProtocolConfig) -> list[dict]:
-    """Rows per arm: score and success with bootstrap intervals under each convention."""
+    """Rows per scored policy (the arms, then the units `res` holds): score and success with bootstrap intervals
+    under each convention."""
     rows = []
-    for a in cfg.arms:
+    conv0 = cfg.conventions[0]
+    names = list(cfg.arms) + [k.split("/")[0] for k in res if k.endswith(f"/{conv0}/max_reward")
+                              and k.split("/")[0] not in cfg.arms]
+    for a in names:
         row = {"arm": a}
         for conv in cfg.conventions:
             row[f"score_{conv}"] = bootstrap_ci(res[f"{a}/{conv}/max_reward"])
@@ -125,7 +196,7 @@ def protocol_table(res: dict, cfg: ProtocolConfig) -> list[dict]:
 def format_table(rows: list[dict], conventions: Sequence[str]) -> str:
     """Markdown table of `protocol_table` rows."""
     names = {"dp": "DP seeds (RandomState)", "gym": "gym-pusht reset(seed)"}
-    head = "| arm | " + " | ".join(f"score, {names[c]} | success, {names[c]}" for c in conventions) + " |"
+    head = "| policy | " + " | ".join(f"score, {names[c]} | success, {names[c]}" for c in conventions) + " |"
     lines = [head, "|---|" + "---|---|" * len(conventions)]
     for r in rows:
         cells = []
