@@ -165,6 +165,8 @@ CLI_CASES = [
     ("study-units-bogus", "pusht-study --profile ci --units white-mse:0,bogus:1 --root {tmp}/study", E, 2, "--units",
      ("{tmp}/study",)),
     ("study-units-empty", "pusht-study --profile ci --units , --root {tmp}/study", E, 2, "--units", ("{tmp}/study",)),
+    ("protocol-units-bogus", "pusht-protocol --profile ci --units bogus", E, 2, "--units", ()),
+    ("protocol-units-empty", "pusht-protocol --profile ci --units ,", E, 2, "--units", ()),
     # pusht-switch: a truncated shipped weight with 2 workers (used to hang), missing weights, bad profile
     ("switch-weights-truncated", "pusht-switch --profile ci", {"BKEDIFF_RESULTS": "{f:results_trunc}"}, 2,
      "colored-cm.pt", ()),
