@@ -296,3 +296,14 @@ def test_run_unit_cached_names_the_unit_not_the_cache_folder():
     u = run_unit_cached(cfg, "white-mse", 0, show_progress=False)
     assert u["name"] == "white-mse-s0" and u["done"] is not None
     assert run_unit_cached(cfg, "white-mse", 0, show_progress=False)["dir"] == u["dir"]  # a cache hit
+
+
+def test_units_option_trains_only_the_named_units(tmp_path, capsys):
+    from bkediff_minimal.cli import main
+
+    root = tmp_path / "study"
+    assert main(["pusht-study", "--profile", "ci", "--root", str(root), "--units", "colored-cm:0"]) == 0
+    out = capsys.readouterr().out
+    assert "units of this call: colored-cm:0" in out
+    assert (root / "colored-cm-s0" / "done").exists() and not (root / "white-mse-s0").exists()
+    assert not (tmp_path / "results" / "pusht").exists()  # not recorded: the plan's other unit is not done
