@@ -91,3 +91,16 @@ def test_units_trained_again_are_scored_and_each_policy_is_cached_alone(tmp_path
     rows = protocol_table(with_unit, dataclasses.replace(base, units=("all",)))
     assert [r["arm"] for r in rows] == [*base.arms, extra]
     assert f"| {extra} |" in format_table(rows, base.conventions)
+
+
+def test_record_command_names_units_only_where_they_are_not_the_profiles():
+    import dataclasses
+
+    from bkediff_minimal.pusht.protocol import record_command
+
+    full = ProtocolConfig.for_profile("full")
+    assert full.units == ("all",)
+    assert record_command(full, "full") == "python -m bkediff_minimal pusht-protocol --profile full --record"
+    assert record_command(dataclasses.replace(full, units=("white-mse:1",)), "full").endswith(
+        "--profile full --units white-mse:1 --record")
+    assert "--units none" in record_command(dataclasses.replace(full, units=()), "full")

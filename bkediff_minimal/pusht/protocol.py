@@ -218,6 +218,13 @@ def pairwise(res: dict, cfg: ProtocolConfig, conv: str) -> list[dict]:
     return out
 
 
+def record_command(cfg: ProtocolConfig, profile: str) -> str:
+    """The command line that records `cfg` (``--units`` where they are not the profile's)."""
+    units = "" if cfg.units == ProtocolConfig.for_profile(profile).units else \
+        f" --units {','.join(cfg.units) if cfg.units else 'none'}"
+    return f"python -m bkediff_minimal pusht-protocol --profile {profile}{units} --record"
+
+
 def record(cfg: ProtocolConfig, profile: str = "full") -> Path:
     """Run the protocol and write ``results/pusht_protocol/`` (runs.json, provenance, canary)."""
     res = evaluate_protocol(cfg)
@@ -231,7 +238,7 @@ def record(cfg: ProtocolConfig, profile: str = "full") -> Path:
     exp = recorded_experiment(EXPERIMENT)
     write_provenance(EXPERIMENT, cfg, exp.produced_by, float(sum(res["wall_s"].values())),
                      inputs=exp.input_paths(repo_root()), profile=profile,
-                     command=f"python -m bkediff_minimal pusht-protocol --profile {profile} --record")
+                     command=record_command(cfg, profile))
     record_canary(EXPERIMENT)
     return out
 
