@@ -7,13 +7,13 @@ recorded study (`results/pusht/weights/`) on `n_episodes` episodes under both co
 with a percentile-bootstrap confidence interval of the mean score, and compares arms *paired* over the same
 episodes (the same start states and the same per-episode sampler seeds).
 
-The recorded study's other units (its remaining seeds and mixed arms) shipped no weights, but training on the CPU
-is deterministic: a unit trained again with ``pusht-study --profile full --units <arm>:<seed>`` reproduces the
-recorded one bit for bit (`study_record.compare_recorded` checks the training history, the per-episode rewards
-and the residuals), so its weights are the recorded unit's. `units` names such units (``'all'``: every unit of
-the recorded study that is not a shipped arm's); each is scored like a shipped policy once it compares identical.
-Every (policy, convention) evaluation is cached on its own, keyed on the weight file, so adding a unit scores
-only that unit.
+The recorded study's other units (its remaining seeds and mixed arms) shipped no weights, but training on one CPU is
+deterministic: a unit trained again on the machine that recorded it with ``pusht-study --profile full --units
+<arm>:<seed>`` reproduces the recorded one bit for bit (`study_record.compare_recorded` checks the training history,
+the per-episode rewards and the residuals), so its weights are the recorded unit's. `units` names such units
+(``'all'``: every unit of the recorded study that is not a shipped arm's); each is scored like a shipped policy once
+it compares identical. Every (policy, convention) evaluation is cached on its own, keyed on the weight file, so
+adding a unit scores only that unit.
 
 ``python -m bkediff_minimal pusht-protocol --profile full --record`` writes ``results/pusht_protocol/``.
 """
@@ -121,23 +121,22 @@ def unit_weights(cfg: ProtocolConfig, work_root: str | Path | None = None) -> di
     if rec is None:
         raise FileNotFoundError(f"no recorded study under {results_root() / 'pusht'}: units need its record")
     shipped = {w["unit"] for w in rec.get("weights", {}).values()}
-    recorded = [u["name"] for u in rec["units"]]
+    recorded = {u["name"]: f"{u['arm']}:{u['seed']}" for u in rec["units"]}  # name -> 'arm:seed'
     names = []
     for u in cfg.units:
-        for n in (recorded if u == "all" else [unit_name(*parse_unit(u))]):
+        for n in (list(recorded) if u == "all" else [unit_name(*parse_unit(u))]):
             if n not in recorded:
                 raise ValueError(f"unit {n!r} is not in the recorded study (it has {', '.join(recorded)})")
             if n not in shipped and n not in names:
                 names.append(n)
     root = Path(work_root) if work_root is not None else study_root("full")
-    plan = tuple(f"{n.rsplit('-s', 1)[0]}:{n.rsplit('-s', 1)[1]}" for n in names)
-    same = {r["unit"]: r for r in compare_recorded(PushTStudyConfig(plan=plan), root)}
+    same = {r["unit"]: r for r in compare_recorded(PushTStudyConfig(plan=tuple(recorded[n] for n in names)), root)}
     missing = [n for n in names if not (n in same and same[n]["state"] == "done" and same[n]["identical"])]
     if missing:
-        units = ",".join(f"{n.rsplit('-s', 1)[0]}:{n.rsplit('-s', 1)[1]}" for n in missing)
         raise FileNotFoundError(f"no weights identical to the record for {len(missing)} unit(s) in {root}: "
                                 f"{', '.join(missing)}; train them again with `python -m bkediff_minimal pusht-study "
-                                f"--profile full --units {units}` (then check with --compare-recorded)")
+                                f"--profile full --units {','.join(recorded[n] for n in missing)}` (then check with "
+                                "--compare-recorded)")
     return {n: root / n / "policy.pt" for n in names}
 
 

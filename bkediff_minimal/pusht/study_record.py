@@ -21,7 +21,7 @@ from ..experiments.canary import experiment as recorded_experiment, record as re
 from ..experiments.recorded import read_provenance, status, write_provenance
 from ..paths import results_root
 from .jerk import action_jerk
-from .study import EXPERIMENT, PushTStudyConfig, study_root, unit_source_hash
+from .study import EXPERIMENT, PushTStudyConfig, parse_unit, study_root, unit_name, unit_source_hash
 from .study_claims import claims
 from .study_stats import CM_ARM, CM_XI_ARM, MSE_ARM, ZERO_ALPHA_ARM, arm_table, arm_units, collect, format_arm_table
 
@@ -229,13 +229,13 @@ def _max_abs_diff(a, b) -> float:
 def compare_recorded(cfg: PushTStudyConfig, root: str | Path | None = None) -> list[dict]:
     """Every unit of `cfg`'s plan trained in `root` (default the study's work folder) against the recorded study.
 
-    A unit trained again on this machine with the recorded config should reproduce the recorded one bit for bit
-    (one thread, the same seeds; training on the CPU is deterministic), which makes its weights the recorded
-    unit's weights. Per unit that the record holds and `root` has started: the largest absolute difference of
-    the training history (every key but the wall time, every epoch reached so far: a unit still training is
-    compared on its checkpoint's prefix), and for a finished unit of the per-episode max reward of every sampler
-    and of the per-episode residuals (rounded first to the precision the record keeps them at, float32).
-    'identical' is True when every difference is exactly 0.
+    A unit trained again with the recorded config on the machine that recorded it reproduces the recorded one
+    bit for bit (one thread, the same seeds: training on one CPU is deterministic), which makes its weights the
+    recorded unit's weights; on another CPU the comparison says whether it does. Per unit that the record holds
+    and `root` has started: the largest absolute difference of the training history (every key but the wall
+    time, every epoch reached so far: a unit still training is compared on its checkpoint's prefix), and for a
+    finished unit of the per-episode max reward of every sampler and of the per-episode residuals (rounded first
+    to the precision the record keeps them at, float32). 'identical' is True when every difference is exactly 0.
     """
     import torch
 
@@ -247,8 +247,7 @@ def compare_recorded(cfg: PushTStudyConfig, root: str | Path | None = None) -> l
     ep, S = rec["episodes"], rec["sampler"]
     rows = []
     for unit in cfg.plan:
-        arm, seed = unit.rsplit(":", 1)
-        name = f"{arm}-s{int(seed)}"
+        name = unit_name(*parse_unit(unit))
         work = root / name
         if name not in recorded or not work.is_dir():
             continue
