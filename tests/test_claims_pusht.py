@@ -48,6 +48,13 @@ def test_p1_with_the_protocols_paired_reading(cm, paired, status, words):
     assert "bootstrap interval" in d.measured and all(f"{c}: " in d.measured for c in paired)
 
 
+def test_p1_names_the_seeds_each_arm_is_pooled_over():
+    pooled = {c: {**pair(-0.52, -0.36), "seeds_a": [0, 1, 2], "seeds_b": [0, 1, 2]} for c in ("dp", "gym")}
+    d = claims.decide("P1", cm=st(0.42, 0.05), mse=st(0.90, 0.02), protocol="x", paired=pooled)
+    assert "CM seeds 0,1,2 vs MSE seeds 0,1,2, each arm pooled" in d.measured
+    assert "two-level (seeds, episodes) bootstrap" in d.measured and "(lower) agrees" in d.note
+
+
 def test_p10_with_the_protocols_paired_reading():
     lower = {"dp": pair(-0.70, -0.58), "gym": pair(-0.71, -0.59)}
     d = claims.decide("P10", cm=st(0.02, 0.02), mse=st(0.70, 0.02), area_cm=0.0, area_mse=0.3, steps=300,

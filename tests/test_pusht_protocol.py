@@ -9,6 +9,8 @@ from bkediff_minimal.pusht.protocol import (
     format_table,
     paired_difference,
     pairwise,
+    pooled_ci,
+    pooled_difference,
     protocol_table,
 )
 
@@ -35,6 +37,41 @@ def test_paired_difference_separates_only_what_the_episodes_support():
         paired_difference(base, base[:10])
     with pytest.raises(ValueError, match="finite"):
         bootstrap_ci([0.1, float("nan")])
+
+
+def test_pooled_interval_carries_the_seed_spread_that_an_episode_bootstrap_misses():
+    """Crossed seeds x episodes (a seed effect, an episode effect shared by every seed, noise): the two-level
+    interval covers the true mean near its level; resampling the episodes of the seed-averaged scores alone does
+    not, because it ignores how much another draw of training seeds would move the arm."""
+    rng = np.random.default_rng(2)
+    pooled = episodes_only = 0
+    trials = 300
+    for i in range(trials):
+        x = 0.5 + rng.normal(0, 0.05, (6, 1)) + rng.normal(0, 0.15, (1, 100)) + rng.normal(0, 0.1, (6, 100))
+        c = pooled_ci(x, n_boot=2000, seed=i)
+        pooled += c["lo"] <= 0.5 <= c["hi"]
+        e = bootstrap_ci(x.mean(axis=0), n_boot=2000, seed=i)
+        episodes_only += e["lo"] <= 0.5 <= e["hi"]
+    assert 0.88 <= pooled / trials <= 0.99
+    assert episodes_only / trials < 0.88
+
+
+def test_pooled_interval_with_one_seed_is_the_episode_bootstrap_and_differences_pair_the_episodes():
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0, 1, 200)
+    one, plain = pooled_ci(x[None, :]), bootstrap_ci(x)
+    assert one["n_seeds"] == 1 and one["seed_means"] == [pytest.approx(plain["mean"])]
+    assert (one["lo"], one["hi"]) == pytest.approx((plain["lo"], plain["hi"]))
+    base = rng.uniform(0, 1, (1, 200))  # episode difficulty, shared by both arms' seeds
+    a = base + 0.05 + rng.normal(0, 0.01, (3, 200))
+    b = base + rng.normal(0, 0.01, (2, 200))
+    d = pooled_difference(a, b)
+    assert d["clear"] and d["lo"] > 0 and (d["n_seeds_a"], d["n_seeds_b"]) == (3, 2)
+    assert d["mean"] == pytest.approx(a.mean() - b.mean())
+    with pytest.raises(ValueError, match="same episodes"):
+        pooled_difference(a, b[:, :50])
+    with pytest.raises(ValueError, match="seeds, episodes"):
+        pooled_ci(np.zeros((2, 3, 4)))
 
 
 def test_protocol_ci_run_both_conventions(monkeypatch):
@@ -91,6 +128,30 @@ def test_units_trained_again_are_scored_and_each_policy_is_cached_alone(tmp_path
     rows = protocol_table(with_unit, dataclasses.replace(base, units=("all",)))
     assert [r["arm"] for r in rows] == [*base.arms, extra]
     assert f"| {extra} |" in format_table(rows, base.conventions)
+
+    # per arm, pooled over its seeds: white-MSE has its shipped seed and the unit trained again
+    all_cfg = dataclasses.replace(base, units=("all",))
+    units = protocol.policy_units(protocol.scored_policies(with_unit, all_cfg))
+    assert {units["white-mse"]["seed"], units[extra]["seed"]} == {0, 1}
+    table = {r["arm"]: r for r in protocol.arm_table(with_unit, all_cfg, units)}
+    assert table["white-mse"]["seeds"] == [0, 1] and table["colored-cm"]["seeds"] == [0]
+    for conv in base.conventions:
+        both = np.concatenate([with_unit[f"white-mse/{conv}/max_reward"], with_unit[f"{extra}/{conv}/max_reward"]])
+        assert table["white-mse"][f"score_{conv}"]["mean"] == pytest.approx(both.mean())
+        assert table["white-mse"][f"score_{conv}"]["n_seeds"] == 2
+    (pair,) = protocol.arm_pairs(with_unit, all_cfg, units, "dp")
+    assert (pair["a"], pair["b"], pair["n_seeds_a"], pair["n_seeds_b"]) == ("white-mse", "colored-cm", 2, 1)
+    assert "| white-mse | 0,1 |" in protocol.format_arm_table(list(table.values()), base.conventions)
+    with pytest.raises(ValueError, match="neither a shipped arm nor a unit"):
+        protocol.policy_units(["bogus-s9"])
+
+    out = protocol.record(all_cfg, profile="ci", work_root=root)  # every policy from the cache
+    import json
+
+    rec = json.loads((out / "runs.json").read_text())
+    assert rec["policies"] == units and [r["arm"] for r in rec["arm_table"]] == ["white-mse", "colored-cm"]
+    assert {(p["convention"], p["what"]) for p in rec["arm_pairs"]} == {
+        (c, k) for c in base.conventions for k in ("max_reward", "success")}
 
 
 def test_record_command_names_units_only_where_they_are_not_the_profiles():

@@ -63,9 +63,16 @@ def _paired_reading(paired: dict | None, what: str, digits: int = 3) -> tuple[st
     dirs = {conv: paired_direction(p) for conv, p in paired.items()}
     parts = [f"{conv}: {p['mean']:+.{digits}f} [{p['lo']:+.{digits}f}, {p['hi']:+.{digits}f}] ({p['n']} episodes)"
              for conv, p in paired.items()]
-    level = next(iter(paired.values())).get("level", 0.95)
-    text = (f"; protocol (shipped policies, {what} CM - MSE paired over the same episodes, "
-            f"{100 * level:.0f}% bootstrap interval) " + ", ".join(parts))
+    first = next(iter(paired.values()))
+    level = first.get("level", 0.95)
+    if "seeds_a" in first:  # each arm pooled over its seeds (`pusht.protocol.pooled_difference`)
+        who = (f"CM seeds {','.join(map(str, first['seeds_a']))} vs MSE seeds "
+               f"{','.join(map(str, first['seeds_b']))}, each arm pooled over its seeds")
+        how = "two-level (seeds, episodes) bootstrap"
+    else:
+        who, how = "shipped policies", "bootstrap"
+    text = (f"; protocol ({who}, {what} CM - MSE paired over the same episodes, "
+            f"{100 * level:.0f}% {how} interval) " + ", ".join(parts))
     shared = set(dirs.values())
     return text, shared.pop() if len(shared) == 1 else "mixed"
 

@@ -15,6 +15,11 @@ the per-episode rewards and the residuals), so its weights are the recorded unit
 it compares identical. Every (policy, convention) evaluation is cached on its own, keyed on the weight file, so
 adding a unit scores only that unit.
 
+A shipped policy is its arm's best seed in the study's own 50 episodes, so its score flatters the arm. The arm is
+therefore also reported pooled over every seed of it the protocol scored (`arm_table`, `arm_pairs`), with a
+two-level bootstrap (`pooled_ci`, `pooled_difference`): seeds and episodes are resampled, the episodes shared by
+both arms of a difference.
+
 ``python -m bkediff_minimal pusht-protocol --profile full --record`` writes ``results/pusht_protocol/``.
 """
 from __future__ import annotations
@@ -61,6 +66,68 @@ def paired_difference(a: Sequence[float], b: Sequence[float], **kw) -> dict:
         raise ValueError(f"paired scores need equal shapes, got {a.shape} and {b.shape}")
     ci = bootstrap_ci(a - b, **kw)
     return {**ci, "clear": bool(ci["lo"] > 0 or ci["hi"] < 0)}
+
+
+def _two_level_means(mats: Sequence[np.ndarray], signs: Sequence[float], n_boot: int, seed: int) -> np.ndarray:
+    """Bootstrap replicates of sum_k sign_k * (mean of mats[k] over seeds and episodes): each replicate resamples
+    the episodes once (shared by every matrix, which keeps the pairing) and, per matrix, its seeds (rows)."""
+    E = mats[0].shape[1]
+    rng = np.random.default_rng(seed)
+    ep = rng.integers(0, E, size=(int(n_boot), E))  # drawn first: with one seed this is `bootstrap_ci`'s draw
+    ce = np.bincount((ep + E * np.arange(int(n_boot))[:, None]).ravel(), minlength=int(n_boot) * E)
+    ce = ce.reshape(int(n_boot), E).astype(float)  # how often each episode is drawn, per replicate
+    out = np.zeros(int(n_boot))
+    for m, sgn in zip(mats, signs):
+        S = m.shape[0]
+        sd = rng.integers(0, S, size=(int(n_boot), S))
+        cs = np.bincount((sd + S * np.arange(int(n_boot))[:, None]).ravel(), minlength=int(n_boot) * S)
+        cs = cs.reshape(int(n_boot), S).astype(float)
+        out += sgn * np.einsum("bs,se,be->b", cs, m, ce) / (S * E)
+    return out
+
+
+def _seed_matrix(scores, what: str) -> np.ndarray:
+    m = np.asarray(scores, float)
+    if m.ndim == 1:
+        m = m[None, :]
+    if m.ndim != 2 or m.shape[1] < 2 or not np.all(np.isfinite(m)):
+        raise ValueError(f"{what} must be a (seeds, episodes) array of finite numbers with >= 2 episodes, "
+                         f"got shape {m.shape}")
+    return m
+
+
+def pooled_ci(scores, level: float = 0.95, n_boot: int = 10_000, seed: int = 0) -> dict:
+    """Mean of an arm's scores pooled over its training seeds, with a two-level percentile-bootstrap interval.
+
+    `scores` is (seeds, episodes): one row per training seed, every row on the same episodes. Each replicate
+    resamples the seeds with replacement and, independently, the episodes, so the interval carries the seed-to-seed
+    spread as well as the episode noise (a hierarchical bootstrap). With one seed it is `bootstrap_ci`'s interval;
+    with a few seeds the seed level is coarse (three seeds have ten distinct resamples) and tends to be narrow, so
+    the per-seed means are returned beside it (``seed_means``).
+    """
+    m = _seed_matrix(scores, "scores")
+    if not 0.5 < level < 1.0:
+        raise ValueError(f"level={level} must lie in (0.5, 1)")
+    reps = _two_level_means([m], [1.0], n_boot, seed)
+    lo, hi = np.quantile(reps, [(1 - level) / 2, (1 + level) / 2])
+    return {"mean": float(m.mean()), "lo": float(lo), "hi": float(hi), "n": int(m.shape[1]),
+            "n_seeds": int(m.shape[0]), "seed_means": [float(x) for x in m.mean(axis=1)], "level": level}
+
+
+def pooled_difference(a, b, level: float = 0.95, n_boot: int = 10_000, seed: int = 0) -> dict:
+    """Arm a minus arm b, each pooled over its seeds ((seeds, episodes) arrays on the same episodes), with the
+    two-level bootstrap of `pooled_ci`: the episodes are resampled once for both arms (paired), each arm's seeds
+    on their own. 'clear' when the interval excludes 0."""
+    a, b = _seed_matrix(a, "a"), _seed_matrix(b, "b")
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"paired scores need the same episodes, got {a.shape[1]} and {b.shape[1]}")
+    if not 0.5 < level < 1.0:
+        raise ValueError(f"level={level} must lie in (0.5, 1)")
+    reps = _two_level_means([a, b], [1.0, -1.0], n_boot, seed)
+    lo, hi = np.quantile(reps, [(1 - level) / 2, (1 + level) / 2])
+    return {"mean": float(a.mean() - b.mean()), "lo": float(lo), "hi": float(hi), "n": int(a.shape[1]),
+            "n_seeds_a": int(a.shape[0]), "n_seeds_b": int(b.shape[0]), "level": level,
+            "clear": bool(lo > 0 or hi < 0)}
 
 
 @dataclass(frozen=True)
@@ -180,10 +247,7 @@ def protocol_table(res: dict, cfg: ProtocolConfig) -> list[dict]:
     """Rows per scored policy (the arms, then the units `res` holds): score and success with bootstrap intervals
     under each convention."""
     rows = []
-    conv0 = cfg.conventions[0]
-    names = list(cfg.arms) + [k.split("/")[0] for k in res if k.endswith(f"/{conv0}/max_reward")
-                              and k.split("/")[0] not in cfg.arms]
-    for a in names:
+    for a in scored_policies(res, cfg):
         row = {"arm": a}
         for conv in cfg.conventions:
             row[f"score_{conv}"] = bootstrap_ci(res[f"{a}/{conv}/max_reward"])
@@ -217,6 +281,81 @@ def pairwise(res: dict, cfg: ProtocolConfig, conv: str) -> list[dict]:
     return out
 
 
+def policy_units(names: Sequence[str]) -> dict[str, dict]:
+    """{policy name: {'arm', 'seed'}} for the policies the protocol scored: a shipped arm's name stands for the unit
+    whose weights ship (`results/pusht/runs.json`'s 'weights'), a unit's name ('<arm>-s<seed>') for itself."""
+    from .study_record import load_recorded
+
+    rec = load_recorded()
+    if rec is None:
+        raise FileNotFoundError(f"no recorded study under {results_root() / 'pusht'}: the arms' seeds need its record")
+    by_name = {u["name"]: {"arm": u["arm"], "seed": int(u["seed"])} for u in rec["units"]}
+    out = {}
+    for n in names:
+        if n in rec.get("weights", {}):
+            out[n] = {"arm": n, "seed": int(rec["weights"][n]["seed"])}
+        elif n in by_name:
+            out[n] = by_name[n]
+        else:
+            raise ValueError(f"policy {n!r} is neither a shipped arm nor a unit of the recorded study")
+    return out
+
+
+def scored_policies(res: dict, cfg: ProtocolConfig) -> list[str]:
+    """The policies `res` holds, the arms first."""
+    conv0 = cfg.conventions[0]
+    return list(cfg.arms) + [k.split("/")[0] for k in res if k.endswith(f"/{conv0}/max_reward")
+                             and k.split("/")[0] not in cfg.arms]
+
+
+def arm_seeds(res: dict, cfg: ProtocolConfig, units: dict[str, dict], conv: str, key: str = "max_reward"
+              ) -> dict[str, np.ndarray]:
+    """{arm: (seeds, episodes) array of `key`} under `conv`, every seed of the arm the protocol scored (rows in
+    seed order); `units` is `policy_units`' map."""
+    per: dict[str, list] = {}
+    for name in scored_policies(res, cfg):
+        u = units[name]
+        per.setdefault(u["arm"], []).append((u["seed"], np.asarray(res[f"{name}/{conv}/{key}"], float)))
+    return {a: np.stack([v for _, v in sorted(rows, key=lambda r: r[0])]) for a, rows in per.items()}
+
+
+def arm_table(res: dict, cfg: ProtocolConfig, units: dict[str, dict]) -> list[dict]:
+    """Rows per arm, pooled over every seed of it the protocol scored (`pooled_ci`), under each convention."""
+    rows: dict[str, dict] = {}
+    for conv in cfg.conventions:
+        for what, key in (("score", "max_reward"), ("success", "success")):
+            for a, m in arm_seeds(res, cfg, units, conv, key).items():
+                row = rows.setdefault(a, {"arm": a, "seeds": sorted(u["seed"] for u in units.values()
+                                                                     if u["arm"] == a)})
+                row[f"{what}_{conv}"] = pooled_ci(m)
+    return list(rows.values())
+
+
+def format_arm_table(rows: list[dict], conventions: Sequence[str]) -> str:
+    """Markdown table of `arm_table` rows: pooled score with its interval and the per-seed means."""
+    names = {"dp": "DP seeds", "gym": "gym-pusht reset(seed)"}
+    head = "| arm | seeds | " + " | ".join(f"score, {names[c]} | per seed, {names[c]}" for c in conventions) + " |"
+    lines = [head, "|---|---|" + "---|---|" * len(conventions)]
+    for r in rows:
+        cells = []
+        for c in conventions:
+            s = r[f"score_{c}"]
+            cells += [f"{s['mean']:.3f} [{s['lo']:.3f}, {s['hi']:.3f}]", ", ".join(f"{x:.3f}" for x in s["seed_means"])]
+        lines.append(f"| {r['arm']} | {','.join(str(x) for x in r['seeds'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def arm_pairs(res: dict, cfg: ProtocolConfig, units: dict[str, dict], conv: str, key: str = "max_reward"
+              ) -> list[dict]:
+    """Differences between every two of ``cfg.arms``, each pooled over its scored seeds (`pooled_difference`)."""
+    m = arm_seeds(res, cfg, units, conv, key)
+    out = []
+    for i, a in enumerate(cfg.arms):
+        for b in cfg.arms[i + 1:]:
+            out.append({"a": a, "b": b, "convention": conv, "what": key, **pooled_difference(m[a], m[b])})
+    return out
+
+
 def record_command(cfg: ProtocolConfig, profile: str) -> str:
     """The command line that records `cfg` (``--units`` where they are not the profile's)."""
     units = "" if cfg.units == ProtocolConfig.for_profile(profile).units else \
@@ -224,16 +363,21 @@ def record_command(cfg: ProtocolConfig, profile: str) -> str:
     return f"python -m bkediff_minimal pusht-protocol --profile {profile}{units} --record"
 
 
-def record(cfg: ProtocolConfig, profile: str = "full") -> Path:
-    """Run the protocol and write ``results/pusht_protocol/`` (runs.json, provenance, canary)."""
-    res = evaluate_protocol(cfg)
+def record(cfg: ProtocolConfig, profile: str = "full", work_root: str | Path | None = None) -> Path:
+    """Run the protocol and write ``results/pusht_protocol/`` (runs.json: the per-policy table and pairs, the
+    per-arm table and pairs pooled over seeds, every episode; provenance; canary). `work_root`: where the units
+    were trained again (`unit_weights`)."""
+    res = evaluate_protocol(cfg, work_root=work_root)
     out = results_root() / EXPERIMENT
     arrays = {k: np.asarray(v).tolist() for k, v in res.items() if isinstance(v, np.ndarray)}
     rows = protocol_table(res, cfg)
     pairs = [p for c in cfg.conventions for p in pairwise(res, cfg, c)]
+    units = policy_units(scored_policies(res, cfg))
+    pooled = [p for c in cfg.conventions for k in ("max_reward", "success") for p in arm_pairs(res, cfg, units, c, k)]
     atomic_write_text(out / "runs.json", json.dumps({"profile": profile, "config": json.loads(cfg.to_json()),
-                                                     "table": rows, "pairs": pairs, "episodes": arrays},
-                                                    indent=1, default=float))
+                                                     "table": rows, "pairs": pairs, "policies": units,
+                                                     "arm_table": arm_table(res, cfg, units), "arm_pairs": pooled,
+                                                     "episodes": arrays}, indent=1, default=float))
     exp = recorded_experiment(EXPERIMENT)
     write_provenance(EXPERIMENT, cfg, exp.produced_by, float(sum(res["wall_s"].values())),
                      inputs=exp.input_paths(repo_root()), profile=profile,

@@ -9,7 +9,7 @@ import numpy as np
 from ..claims import decide
 from ..claims.pusht import P12_HIGH, P12_LOW
 from ..claims.stats import binomial_se, stat
-from .protocol import paired_difference, recorded_protocol
+from .protocol import ProtocolConfig, arm_seeds, policy_units, pooled_difference, recorded_protocol, scored_policies
 from .study_stats import ALPHA_ARMS, CM_ARM, CM_XI_ARM, MSE_ARM, ZERO_ALPHA_ARM, arm_metric, arm_units, failure_auroc
 
 
@@ -70,18 +70,27 @@ def _p12_reading(study: dict, failure: str) -> dict:
 
 
 def _protocol_readings(study: dict) -> dict:
-    """For the recorded study: the recorded evaluation protocol's paired differences CM - MSE of its shipped
-    policies ({'score' | 'success': {convention: interval}}, `pusht.protocol`); {} for a live study or without a
-    recorded protocol."""
-    if "summary" not in study:  # a live study: its own policies, not the shipped ones the protocol scored
+    """For the recorded study: the recorded evaluation protocol's differences CM - MSE, each arm pooled over every
+    seed of it the protocol scored and paired over the same episodes (`pusht.protocol.pooled_difference`):
+    {'score' | 'success': {convention: interval}}; {} for a live study or without a recorded protocol."""
+    if "summary" not in study:  # a live study: its own policies, not the recorded ones the protocol scored
         return {}
     rec = recorded_protocol()
     if rec is None or CM_ARM not in rec["config"]["arms"] or MSE_ARM not in rec["config"]["arms"]:
         return {}
+    cfg = ProtocolConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in rec["config"].items()
+                            if k != "__class__"})
     ep = rec["episodes"]
-    return {what: {conv: paired_difference(ep[f"{CM_ARM}/{conv}/{key}"], ep[f"{MSE_ARM}/{conv}/{key}"])
-                   for conv in rec["config"]["conventions"]}
-            for what, key in (("score", "max_reward"), ("success", "success"))}
+    units = rec.get("policies") or policy_units(scored_policies(ep, cfg))
+    out = {}
+    for what, key in (("score", "max_reward"), ("success", "success")):
+        out[what] = {}
+        for conv in cfg.conventions:
+            m = arm_seeds(ep, cfg, units, conv, key)
+            seeds = {a: sorted(u["seed"] for u in units.values() if u["arm"] == a) for a in (CM_ARM, MSE_ARM)}
+            out[what][conv] = {**pooled_difference(m[CM_ARM], m[MSE_ARM]), "seeds_a": seeds[CM_ARM],
+                               "seeds_b": seeds[MSE_ARM]}
+    return out
 
 
 def claims(study: dict) -> list[dict]:
