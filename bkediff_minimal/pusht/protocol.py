@@ -256,19 +256,24 @@ def protocol_table(res: dict, cfg: ProtocolConfig) -> list[dict]:
     return rows
 
 
+CONVENTION_NAMES = {"dp": "DP seeds (RandomState)", "gym": "gym-pusht reset(seed)"}
+
+
+def _interval(s: dict, digits: int) -> str:
+    return f"{s['mean']:.{digits}f} [{s['lo']:.{digits}f}, {s['hi']:.{digits}f}]"
+
+
+def _markdown(head: list[str], body: list[list[str]]) -> str:
+    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+                     + ["| " + " | ".join(cells) + " |" for cells in body])
+
+
 def format_table(rows: list[dict], conventions: Sequence[str]) -> str:
     """Markdown table of `protocol_table` rows."""
-    names = {"dp": "DP seeds (RandomState)", "gym": "gym-pusht reset(seed)"}
-    head = "| policy | " + " | ".join(f"score, {names[c]} | success, {names[c]}" for c in conventions) + " |"
-    lines = [head, "|---|" + "---|---|" * len(conventions)]
-    for r in rows:
-        cells = []
-        for c in conventions:
-            s, u = r[f"score_{c}"], r[f"success_{c}"]
-            cells += [f"{s['mean']:.3f} [{s['lo']:.3f}, {s['hi']:.3f}]",
-                      f"{u['mean']:.2f} [{u['lo']:.2f}, {u['hi']:.2f}]"]
-        lines.append(f"| {r['arm']} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    head = ["policy"] + [f"{w}, {CONVENTION_NAMES[c]}" for c in conventions for w in ("score", "success")]
+    return _markdown(head, [[r["arm"]] + [cell for c in conventions for cell in
+                                          (_interval(r[f"score_{c}"], 3), _interval(r[f"success_{c}"], 2))]
+                            for r in rows])
 
 
 def pairwise(res: dict, cfg: ProtocolConfig, conv: str) -> list[dict]:
@@ -333,16 +338,13 @@ def arm_table(res: dict, cfg: ProtocolConfig, units: dict[str, dict]) -> list[di
 
 def format_arm_table(rows: list[dict], conventions: Sequence[str]) -> str:
     """Markdown table of `arm_table` rows: pooled score with its interval and the per-seed means."""
-    names = {"dp": "DP seeds", "gym": "gym-pusht reset(seed)"}
-    head = "| arm | seeds | " + " | ".join(f"score, {names[c]} | per seed, {names[c]}" for c in conventions) + " |"
-    lines = [head, "|---|---|" + "---|---|" * len(conventions)]
-    for r in rows:
-        cells = []
-        for c in conventions:
-            s = r[f"score_{c}"]
-            cells += [f"{s['mean']:.3f} [{s['lo']:.3f}, {s['hi']:.3f}]", ", ".join(f"{x:.3f}" for x in s["seed_means"])]
-        lines.append(f"| {r['arm']} | {','.join(str(x) for x in r['seeds'])} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    head = ["arm", "seeds"] + [f"{w}, {CONVENTION_NAMES[c]}" for c in conventions for w in ("score", "per seed")]
+    def cells(r: dict, c: str) -> tuple[str, str]:
+        s = r[f"score_{c}"]
+        return _interval(s, 3), ", ".join(f"{x:.3f}" for x in s["seed_means"])
+
+    return _markdown(head, [[r["arm"], ",".join(map(str, r["seeds"]))] + [x for c in conventions for x in cells(r, c)]
+                            for r in rows])
 
 
 def arm_pairs(res: dict, cfg: ProtocolConfig, units: dict[str, dict], conv: str, key: str = "max_reward"
