@@ -133,6 +133,9 @@ def _protocol_run(args: argparse.Namespace) -> int:
         print("wrote", protocol.record(cfg, profile))
     res = protocol.evaluate_protocol(cfg)
     print(protocol.format_table(protocol.protocol_table(res, cfg), cfg.conventions))
+    print("\neach arm pooled over the seeds scored (two-level bootstrap over seeds and episodes):")
+    units = protocol.policy_units(protocol.scored_policies(res, cfg))
+    print(protocol.format_arm_table(protocol.arm_table(res, cfg, units), cfg.conventions))
     return 0
 
 
