@@ -12,6 +12,7 @@ from bkediff_minimal.pusht.protocol import (
     pooled_ci,
     pooled_difference,
     protocol_table,
+    scored_policies,
 )
 
 
@@ -97,7 +98,7 @@ def test_units_trained_again_are_scored_and_each_policy_is_cached_alone(tmp_path
     only that unit (the other policies' episodes come from the cache)."""
     import dataclasses
 
-    from bkediff_minimal.pusht import protocol, study, study_report
+    from bkediff_minimal.pusht import protocol, protocol_rollouts, study, study_report
     from bkediff_minimal.pusht.study_plan import PushTStudyConfig
 
     monkeypatch.setenv("BKEDIFF_RESULTS", str(tmp_path / "results"))
@@ -115,8 +116,8 @@ def test_units_trained_again_are_scored_and_each_policy_is_cached_alone(tmp_path
     assert protocol.unit_weights(dataclasses.replace(base, units=("all",)), root) == {extra: root / extra / "policy.pt"}
 
     calls = []
-    real = protocol.evaluate
-    monkeypatch.setattr(protocol, "evaluate", lambda *a, **k: calls.append(k["desc"]) or real(*a, **k))
+    real = protocol_rollouts.evaluate
+    monkeypatch.setattr(protocol_rollouts, "evaluate", lambda *a, **k: calls.append(k["desc"]) or real(*a, **k))
     arms_only = evaluate_protocol(base)
     assert len(calls) == len(base.arms) * len(base.conventions)
     calls.clear()
@@ -126,7 +127,7 @@ def test_units_trained_again_are_scored_and_each_policy_is_cached_alone(tmp_path
         if k != "wall_s":
             np.testing.assert_array_equal(with_unit[k], v)
     rows = protocol_table(with_unit, dataclasses.replace(base, units=("all",)))
-    assert [r["arm"] for r in rows] == [*base.arms, extra]
+    assert [r["arm"] for r in rows] == ["white-mse", extra, "colored-cm"]  # a unit beside its arm
     assert f"| {extra} |" in format_table(rows, base.conventions)
 
     # per arm, pooled over its seeds: white-MSE has its shipped seed and the unit trained again
@@ -152,6 +153,27 @@ def test_units_trained_again_are_scored_and_each_policy_is_cached_alone(tmp_path
     assert rec["policies"] == units and [r["arm"] for r in rec["arm_table"]] == ["white-mse", "colored-cm"]
     assert {(p["convention"], p["what"]) for p in rec["arm_pairs"]} == {
         (c, k) for c in base.conventions for k in ("max_reward", "success")}
+    back = protocol.recorded_protocol()  # what chapter 10 and the claims read: config and units come back too
+    assert back["cfg"] == all_cfg and back["policies"] == units
+    np.testing.assert_array_equal(back["episodes"]["white-mse/dp/max_reward"], with_unit["white-mse/dp/max_reward"])
+
+
+def test_policies_are_grouped_by_arm_and_mixed_arms_ordered_by_alpha():
+    cfg = ProtocolConfig.for_profile("ci")  # arms: white-mse, colored-cm
+    names = ["colored-mixed0.5-s0", "colored-cm-s1", "white-mse-s2", "colored-mixed0.15-s0", "white-mse-s1"]
+    res = {f"{n}/{c}/max_reward": np.zeros(2) for n in [*cfg.arms, *names] for c in cfg.conventions}
+    assert scored_policies(res, cfg) == ["white-mse", "white-mse-s1", "white-mse-s2", "colored-cm", "colored-cm-s1",
+                                         "colored-mixed0.15-s0", "colored-mixed0.5-s0"]
+
+
+def test_the_cached_episodes_do_not_depend_on_the_statistics_code():
+    """Editing how episodes are summarised (tables, bootstrap) must keep the cached episodes: the rollouts'
+    import closure, which keys their cache, holds neither `pusht.protocol` nor `pusht.bootstrap`."""
+    from bkediff_minimal.experiments.provenance import current_tree
+
+    closure = current_tree().closure(["bkediff_minimal.pusht.protocol_rollouts"])
+    assert "bkediff_minimal.pusht.evaluate" in closure
+    assert not {"bkediff_minimal.pusht.protocol", "bkediff_minimal.pusht.bootstrap"} & set(closure)
 
 
 def test_record_command_names_units_only_where_they_are_not_the_profiles():

@@ -92,8 +92,8 @@ def sweep_canary() -> dict:
 
 
 def protocol_canary() -> dict:
-    """The evaluation protocol's code path (`pusht.protocol.evaluate_protocol`, lockstep batches, both seed
-    conventions) in its `ci` size on the shipped weights."""
+    """The evaluation protocol's code path (`pusht.protocol.evaluate_protocol`: the episodes of
+    `protocol_rollouts`, lockstep batches, both seed conventions) in its `ci` size on the shipped weights."""
     from bkediff_minimal.pusht.protocol import ProtocolConfig, evaluate_protocol
 
     res = evaluate_protocol(ProtocolConfig.for_profile("ci"))

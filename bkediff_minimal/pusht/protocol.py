@@ -2,18 +2,11 @@
 
 Fifty episodes from one seed set, with an episode standard error, overstate how well close arms are separated: the
 shipped colored-MSE policy scores 0.95 on Diffusion Policy's seeds 100000+ and noticeably less on the start states
-gym-pusht's own ``reset(seed)`` draws for the same numbers. The protocol here scores every shipped policy of the
-recorded study (`results/pusht/weights/`) on `n_episodes` episodes under both conventions (`env.SEED_CONVENTIONS`),
-with a percentile-bootstrap confidence interval of the mean score, and compares arms *paired* over the same
-episodes (the same start states and the same per-episode sampler seeds).
-
-The recorded study's other units (its remaining seeds and mixed arms) shipped no weights, but training on one CPU is
-deterministic: a unit trained again on the machine that recorded it with ``pusht-study --profile full --units
-<arm>:<seed>`` reproduces the recorded one bit for bit (`study_record.compare_recorded` checks the training history,
-the per-episode rewards and the residuals), so its weights are the recorded unit's. `units` names such units
-(``'all'``: every unit of the recorded study that is not a shipped arm's); each is scored like a shipped policy once
-it compares identical. Every (policy, convention) evaluation is cached on its own, keyed on the weight file, so
-adding a unit scores only that unit.
+gym-pusht's own ``reset(seed)`` draws for the same numbers. The protocol scores every shipped policy of the
+recorded study, and the study's other units trained again, on `n_episodes` episodes under both conventions
+(`pusht.protocol_rollouts`: the episodes, cached per policy and convention), with a percentile-bootstrap
+confidence interval of the mean score (`pusht.bootstrap`), and compares arms *paired* over the same episodes (the
+same start states and the same per-episode sampler seeds).
 
 A shipped policy is its arm's best seed in the study's own 50 episodes, so its score flatters the arm. The arm is
 therefore also reported pooled over every seed of it the protocol scored (`arm_table`, `arm_pairs`), with a
@@ -24,151 +17,30 @@ both arms of a difference.
 """
 from __future__ import annotations
 
-import hashlib
 import json
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar, Sequence
+from typing import Sequence
 
 import numpy as np
 
-from ..experiments.artifacts import atomic_write_text, cached
+from ..experiments.artifacts import atomic_write_text
 from ..experiments.canary import experiment as recorded_experiment, record as record_canary
-from ..experiments.config import ExperimentConfig
 from ..experiments.recorded import status, write_provenance
 from ..paths import repo_root, results_root
-from .env import SEED_CONVENTIONS
-from .evaluate import EVAL_SEED_START, PushTEvalConfig, evaluate
-from .policy import policy_factory
-from .study import parse_sampler, parse_unit, study_root, unit_name
+from .bootstrap import bootstrap_ci, paired_difference, pooled_ci, pooled_difference
+from .protocol_rollouts import EXPERIMENT, SHIPPED_ARMS, ProtocolConfig, evaluate_policies
+from .study_plan import parse_unit, study_root, unit_name
+from .train import parse_arm
 
-EXPERIMENT = "pusht_protocol"
-SHIPPED_ARMS = ("white-mse", "colored-mse", "colored-cm-xi", "colored-cm")
-
-
-def bootstrap_ci(values: Sequence[float], level: float = 0.95, n_boot: int = 10_000, seed: int = 0) -> dict:
-    """Mean of `values` with a percentile-bootstrap interval (resampling episodes with replacement)."""
-    v = np.asarray(values, float)
-    if v.ndim != 1 or len(v) < 2 or not np.all(np.isfinite(v)):
-        raise ValueError(f"values must be >= 2 finite numbers, got shape {v.shape}")
-    if not 0.5 < level < 1.0:
-        raise ValueError(f"level={level} must lie in (0.5, 1)")
-    rng = np.random.default_rng(seed)
-    means = v[rng.integers(0, len(v), size=(int(n_boot), len(v)))].mean(axis=1)
-    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
-    return {"mean": float(v.mean()), "lo": float(lo), "hi": float(hi), "n": int(len(v)), "level": level}
-
-
-def paired_difference(a: Sequence[float], b: Sequence[float], **kw) -> dict:
-    """Mean of a - b over the same episodes with its bootstrap interval; 'clear' when the interval excludes 0."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    if a.shape != b.shape:
-        raise ValueError(f"paired scores need equal shapes, got {a.shape} and {b.shape}")
-    ci = bootstrap_ci(a - b, **kw)
-    return {**ci, "clear": bool(ci["lo"] > 0 or ci["hi"] < 0)}
-
-
-def _two_level_means(mats: Sequence[np.ndarray], signs: Sequence[float], n_boot: int, seed: int) -> np.ndarray:
-    """Bootstrap replicates of sum_k sign_k * (mean of mats[k] over seeds and episodes): each replicate resamples
-    the episodes once (shared by every matrix, which keeps the pairing) and, per matrix, its seeds (rows)."""
-    E = mats[0].shape[1]
-    rng = np.random.default_rng(seed)
-    ep = rng.integers(0, E, size=(int(n_boot), E))  # drawn first: with one seed this is `bootstrap_ci`'s draw
-    ce = np.bincount((ep + E * np.arange(int(n_boot))[:, None]).ravel(), minlength=int(n_boot) * E)
-    ce = ce.reshape(int(n_boot), E).astype(float)  # how often each episode is drawn, per replicate
-    out = np.zeros(int(n_boot))
-    for m, sgn in zip(mats, signs):
-        S = m.shape[0]
-        sd = rng.integers(0, S, size=(int(n_boot), S))
-        cs = np.bincount((sd + S * np.arange(int(n_boot))[:, None]).ravel(), minlength=int(n_boot) * S)
-        cs = cs.reshape(int(n_boot), S).astype(float)
-        out += sgn * np.einsum("bs,se,be->b", cs, m, ce) / (S * E)
-    return out
-
-
-def _seed_matrix(scores, what: str) -> np.ndarray:
-    m = np.asarray(scores, float)
-    if m.ndim == 1:
-        m = m[None, :]
-    if m.ndim != 2 or m.shape[1] < 2 or not np.all(np.isfinite(m)):
-        raise ValueError(f"{what} must be a (seeds, episodes) array of finite numbers with >= 2 episodes, "
-                         f"got shape {m.shape}")
-    return m
-
-
-def pooled_ci(scores, level: float = 0.95, n_boot: int = 10_000, seed: int = 0) -> dict:
-    """Mean of an arm's scores pooled over its training seeds, with a two-level percentile-bootstrap interval.
-
-    `scores` is (seeds, episodes): one row per training seed, every row on the same episodes. Each replicate
-    resamples the seeds with replacement and, independently, the episodes, so the interval carries the seed-to-seed
-    spread as well as the episode noise (a hierarchical bootstrap). With one seed it is `bootstrap_ci`'s interval;
-    with a few seeds the seed level is coarse (three seeds have ten distinct resamples) and tends to be narrow, so
-    the per-seed means are returned beside it (``seed_means``).
-    """
-    m = _seed_matrix(scores, "scores")
-    if not 0.5 < level < 1.0:
-        raise ValueError(f"level={level} must lie in (0.5, 1)")
-    reps = _two_level_means([m], [1.0], n_boot, seed)
-    lo, hi = np.quantile(reps, [(1 - level) / 2, (1 + level) / 2])
-    return {"mean": float(m.mean()), "lo": float(lo), "hi": float(hi), "n": int(m.shape[1]),
-            "n_seeds": int(m.shape[0]), "seed_means": [float(x) for x in m.mean(axis=1)], "level": level}
-
-
-def pooled_difference(a, b, level: float = 0.95, n_boot: int = 10_000, seed: int = 0) -> dict:
-    """Arm a minus arm b, each pooled over its seeds ((seeds, episodes) arrays on the same episodes), with the
-    two-level bootstrap of `pooled_ci`: the episodes are resampled once for both arms (paired), each arm's seeds
-    on their own. 'clear' when the interval excludes 0."""
-    a, b = _seed_matrix(a, "a"), _seed_matrix(b, "b")
-    if a.shape[1] != b.shape[1]:
-        raise ValueError(f"paired scores need the same episodes, got {a.shape[1]} and {b.shape[1]}")
-    if not 0.5 < level < 1.0:
-        raise ValueError(f"level={level} must lie in (0.5, 1)")
-    reps = _two_level_means([a, b], [1.0, -1.0], n_boot, seed)
-    lo, hi = np.quantile(reps, [(1 - level) / 2, (1 + level) / 2])
-    return {"mean": float(a.mean() - b.mean()), "lo": float(lo), "hi": float(hi), "n": int(a.shape[1]),
-            "n_seeds_a": int(a.shape[0]), "n_seeds_b": int(b.shape[0]), "level": level,
-            "clear": bool(lo > 0 or hi < 0)}
-
-
-@dataclass(frozen=True)
-class ProtocolConfig(ExperimentConfig):
-    """Which shipped policies, how many episodes, which seed conventions and sampler."""
-
-    arms: tuple = SHIPPED_ARMS
-    units: tuple = ()  # other units of the recorded study ('arm:seed', or 'all'), from weights trained again
-    n_episodes: int = 200
-    max_steps: int = 300
-    conventions: tuple = SEED_CONVENTIONS
-    sampler: str = "ddim10-eta1"
-    seed_start: int = EVAL_SEED_START
-    n_workers: int = 2
-    batch_size: int = 50
-    SIZES: ClassVar[dict] = {"ci": dict(arms=("white-mse", "colored-cm"), n_episodes=4, max_steps=24, n_workers=1,
-                                        batch_size=4),
-                             "book": {}, "full": dict(units=("all",)), "paper": dict(n_episodes=500, units=("all",))}
-
-    def __post_init__(self):
-        object.__setattr__(self, "arms", tuple(self.arms))
-        object.__setattr__(self, "conventions", tuple(self.conventions))
-        object.__setattr__(self, "units", tuple(self.units))
-        for u in self.units:
-            if u != "all":
-                parse_unit(u)
-        if not self.arms or any(a not in SHIPPED_ARMS for a in self.arms):
-            raise ValueError(f"arms={self.arms!r}; expected shipped arms among {SHIPPED_ARMS}")
-        if not self.conventions or any(c not in SEED_CONVENTIONS for c in self.conventions):
-            raise ValueError(f"conventions={self.conventions!r}; expected among {SEED_CONVENTIONS}")
-        if not 2 <= int(self.n_episodes) <= 100_000:
-            raise ValueError(f"n_episodes={self.n_episodes} must lie in [2, 100000]")
-        parse_sampler(self.sampler)
+__all__ = ["CONVENTION_NAMES", "EXPERIMENT", "SHIPPED_ARMS", "ProtocolConfig", "arm_pairs", "arm_seeds",
+           "arm_table", "bootstrap_ci", "evaluate_policies", "evaluate_protocol", "format_arm_table",
+           "format_table", "paired_difference", "pairwise", "policies", "policy_units", "pooled_ci",
+           "pooled_difference", "protocol_table", "record", "record_command", "recorded_protocol",
+           "scored_policies", "unit_weights", "weights_dir"]
 
 
 def weights_dir() -> Path:
     return results_root() / "pusht" / "weights"
-
-
-def _sha(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
 def unit_weights(cfg: ProtocolConfig, work_root: str | Path | None = None) -> dict[str, Path]:
@@ -217,30 +89,12 @@ def policies(cfg: ProtocolConfig, work_root: str | Path | None = None) -> dict[s
     return {**paths, **unit_weights(cfg, work_root)}
 
 
-def evaluate_protocol(cfg: ProtocolConfig, show_progress: bool = False, work_root: str | Path | None = None) -> dict:
-    """Per (policy, convention): the per-episode max reward and success, keys ``'<policy>/<convention>/...'``
-    (`policies`: the shipped arms, then the units); each cached on its own (the episodes, sampler and the weight
-    file's hash), and ``'wall_s'`` per (policy, convention)."""
-    sp = parse_sampler(cfg.sampler)
-    common = {k: v for k, v in json.loads(cfg.to_json()).items() if k not in ("arms", "units", "conventions")}
-    out: dict = {"wall_s": {}}
+def evaluate_protocol(cfg: ProtocolConfig, work_root: str | Path | None = None) -> dict:
+    """Per (policy, convention): the per-episode max reward and success, keys ``'<policy>/<convention>/...'``, of
+    every policy of `policies` (the shipped arms, then the units), each cached on its own
+    (`protocol_rollouts.evaluate_policies`), and ``'wall_s'`` per (policy, convention)."""
     paths = policies(cfg, work_root)  # every weight file first: a missing one fails before any episode runs
-    for conv in cfg.conventions:
-        ecfg = PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, seed_start=cfg.seed_start,
-                               n_workers=cfg.n_workers, seed_convention=conv, batch_size=cfg.batch_size)
-        for name, path in paths.items():
-            def compute(work: Path, name=name, path=path, ecfg=ecfg, conv=conv) -> dict:
-                r = evaluate(policy_factory(path, sp["sampler"], sp["num_inference_steps"], sp["ddim_eta"]),
-                             ecfg, desc=f"{name} ({conv} seeds)")
-                return {"max_reward": np.asarray(r["max_reward"], float), "success": np.asarray(r["success"], bool),
-                        "wall_s": r["wall_s"]}
-
-            r = cached(EXPERIMENT, {"protocol": common, "convention": conv, "weights": _sha(path)}, compute,
-                       inputs=[path])
-            out[f"{name}/{conv}/max_reward"] = np.asarray(r["max_reward"], float)
-            out[f"{name}/{conv}/success"] = np.asarray(r["success"], bool)
-            out["wall_s"][f"{name}/{conv}"] = float(r["wall_s"])
-    return out
+    return evaluate_policies(cfg, paths)
 
 
 def protocol_table(res: dict, cfg: ProtocolConfig) -> list[dict]:
@@ -306,11 +160,25 @@ def policy_units(names: Sequence[str]) -> dict[str, dict]:
     return out
 
 
+def _arm_key(arm: str, cfg: ProtocolConfig) -> tuple:
+    """Sort key of an arm: the shipped arms in ``cfg.arms`` order, then the others by alpha (the mixed arms)."""
+    if arm in cfg.arms:
+        return (0, cfg.arms.index(arm), 0.0, arm)
+    return (1, 0, parse_arm(arm)["alpha"], arm)
+
+
 def scored_policies(res: dict, cfg: ProtocolConfig) -> list[str]:
-    """The policies `res` holds, the arms first."""
+    """The policies `res` holds, grouped by arm (`_arm_key`): a shipped arm, then its other seeds in seed order."""
     conv0 = cfg.conventions[0]
-    return list(cfg.arms) + [k.split("/")[0] for k in res if k.endswith(f"/{conv0}/max_reward")
-                             and k.split("/")[0] not in cfg.arms]
+    units = [k.split("/")[0] for k in res if k.endswith(f"/{conv0}/max_reward") and k.split("/")[0] not in cfg.arms]
+
+    def key(name: str) -> tuple:
+        if name in cfg.arms:
+            return _arm_key(name, cfg), -1
+        arm, _, seed = name.rpartition("-s")  # a unit's name is '<arm>-s<seed>'
+        return _arm_key(arm, cfg), int(seed)
+
+    return sorted(list(cfg.arms) + units, key=key)
 
 
 def arm_seeds(res: dict, cfg: ProtocolConfig, units: dict[str, dict], conv: str, key: str = "max_reward"
@@ -389,11 +257,15 @@ def record(cfg: ProtocolConfig, profile: str = "full", work_root: str | Path | N
 
 
 def recorded_protocol() -> dict | None:
-    """The recorded protocol run (runs.json with arrays back as numpy, and its standing), or None."""
+    """The recorded protocol run, or None: runs.json with the arrays back as numpy (``'episodes'``), its config as
+    a `ProtocolConfig` (``'cfg'``), the scored policies' units (``'policies'``, `policy_units`) and its standing."""
     p = results_root() / EXPERIMENT / "runs.json"
     if not p.exists():
         return None
     d = json.loads(p.read_text())
     d["episodes"] = {k: np.asarray(v) for k, v in d["episodes"].items()}
+    d["cfg"] = ProtocolConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d["config"].items()
+                                 if k != "__class__"})
+    d["policies"] = d.get("policies") or policy_units(scored_policies(d["episodes"], d["cfg"]))
     d["standing"] = status(EXPERIMENT)
     return d

@@ -9,7 +9,7 @@ import numpy as np
 from ..claims import decide
 from ..claims.pusht import P12_HIGH, P12_LOW
 from ..claims.stats import binomial_se, stat
-from .protocol import ProtocolConfig, arm_seeds, policy_units, pooled_difference, recorded_protocol, scored_policies
+from .protocol import arm_seeds, pooled_difference, recorded_protocol
 from .study_stats import ALPHA_ARMS, CM_ARM, CM_XI_ARM, MSE_ARM, ZERO_ALPHA_ARM, arm_metric, arm_units, failure_auroc
 
 
@@ -78,10 +78,7 @@ def _protocol_readings(study: dict) -> dict:
     rec = recorded_protocol()
     if rec is None or CM_ARM not in rec["config"]["arms"] or MSE_ARM not in rec["config"]["arms"]:
         return {}
-    cfg = ProtocolConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in rec["config"].items()
-                            if k != "__class__"})
-    ep = rec["episodes"]
-    units = rec.get("policies") or policy_units(scored_policies(ep, cfg))
+    cfg, ep, units = rec["cfg"], rec["episodes"], rec["policies"]
     out = {}
     for what, key in (("score", "max_reward"), ("success", "success")):
         out[what] = {}
