@@ -77,7 +77,7 @@ RECORDED: dict[str, RecordedExperiment] = {e.name: e for e in (
                         "switch_study": ("bkediff_minimal.pusht.error_analysis",)},
                        inputs=("results/pusht/weights/colored-cm.pt", "results/pusht/weights/colored-mse.pt")),
     RecordedExperiment("pusht_protocol", ("bkediff_minimal.pusht.protocol",), "pusht/canaries.py:protocol_canary",
-                       {"rollouts": ("bkediff_minimal.pusht.protocol_rollouts",)},
+                       {"rollouts": ("bkediff_minimal.pusht.protocol",)},
                        inputs=tuple(f"results/pusht/weights/{a}.pt" for a in
                                     ("white-mse", "colored-mse", "colored-cm-xi", "colored-cm"))),
     RecordedExperiment("pusht_recipe_sweep", ("benchmarks/pusht_recipe_sweep.py",),
