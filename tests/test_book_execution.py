@@ -91,6 +91,12 @@ def test_order_puts_long_chapters_first_and_the_report_last():
     assert order[0] == "c" and order[1] == "b" and order[-1] == ex.LAST  # unknown counts as long
 
 
+def test_a_chapter_that_takes_every_slot_starts_first_even_when_it_looks_short():
+    (wide,) = ex.SLOTS  # chapter 11: its two live trainings side by side
+    order = ex._order(["a", ex.LAST, wide, "b"], {"a": 900.0, "b": 300.0, wide: 56.0})  # 56 s: a cached claims run
+    assert order == [wide, "a", "b", ex.LAST]
+
+
 def test_a_chapter_that_reads_another_runs_again_with_it():
     every = {"11_pusht_training", "12_pusht_residual", "21_wip_forecasting", "22_bottleneck_detection",
              "23_hj_dispatch", "01_gaussian_measures", ex.LAST}

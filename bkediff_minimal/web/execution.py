@@ -5,8 +5,8 @@ with ``BKEDIFF_BOOK_CACHE`` pointing at the execution cache this module fills. T
 Jupyter Book executing every chapter itself, one after the other:
 
 * **Both cores.** Chapters run `jobs` at a time, each in its own kernel (`experiments.chapter.execute_chapter`,
-  one torch thread each); the longest start first (times from ``results/chapter_times.json``), and a chapter that
-  reads what others record (`READS`) starts after them.
+  one torch thread each); a chapter that takes both slots first, then the longest (times from
+  ``results/chapter_times.json``), and a chapter that reads what others record (`READS`) starts after them.
 * **Nothing twice.** An executed chapter is stored in the Jupyter cache that MyST-NB reads (jupyter-cache, keyed on
   the code cells' source) together with this module's *execution key*: the chapter's text, the profile, the import
   closure of the library modules its code cells import (hashed by meaning, `experiments.provenance`), the recorded
@@ -224,8 +224,12 @@ def with_readers(stale: set[str], chapters: set[str]) -> set[str]:
 
 
 def _order(stems: list[str], expected: dict[str, float]) -> list[str]:
-    """Longest first (`expected` seconds; unknown counts as long), the report chapter last."""
-    return sorted(stems, key=lambda s: (s == LAST, -expected.get(s, 600.0)))
+    """A chapter that takes several slots (`SLOTS`) first, then the longest (`expected` seconds; unknown counts as
+    long), the report chapter last. Nothing runs beside a chapter that takes every slot, so it costs the same wall
+    time whenever it runs; run first, it does not wait for both slots to drain, and its readers (`READS`) then run
+    beside the other chapters instead of alone at the end. (The claims run's times, the fallback of `expected`,
+    are often of cached runs: chapter 11 would otherwise look short and start last.)"""
+    return sorted(stems, key=lambda s: (s == LAST, -SLOTS.get(s, 1), -expected.get(s, 600.0)))
 
 
 def _expected_seconds(profile: str) -> dict[str, float]:
