@@ -187,3 +187,12 @@ def test_record_command_names_units_only_where_they_are_not_the_profiles():
     assert record_command(dataclasses.replace(full, units=("white-mse:1",)), "full").endswith(
         "--profile full --units white-mse:1 --record")
     assert "--units none" in record_command(dataclasses.replace(full, units=()), "full")
+
+
+def test_the_alpha_family_is_the_colored_eta_arms_by_alpha():
+    from bkediff_minimal.pusht.protocol import alpha_family
+
+    rows = [{"arm": a} for a in ("white-mse", "colored-cm", "colored-mixed0.5", "colored-cm-xi", "colored-mse",
+                                 "colored-mixed0.15")]
+    assert [(a, r["arm"]) for a, r in alpha_family(rows)] == [
+        (0.0, "colored-mse"), (0.15, "colored-mixed0.15"), (0.5, "colored-mixed0.5"), (1.0, "colored-cm")]

@@ -100,6 +100,20 @@ def test_chapter_10_figures_and_table(tmp_path):
     plt.close("all")
 
 
+def test_protocol_score_vs_alpha_draws_the_colored_family_per_convention():
+    iv = lambda m: {"mean": m, "lo": m - 0.05, "hi": m + 0.05}  # noqa: E731
+    rows = [{"arm": a, "score_dp": iv(m), "score_gym": iv(m - 0.01)} for a, m in
+            (("white-mse", 0.9), ("colored-cm", 0.4), ("colored-mse", 0.85), ("colored-mixed0.5", 0.7),
+             ("colored-cm-xi", 0.75))]
+    ax = plots.protocol_score_vs_alpha(rows, ("dp", "gym")).axes[0]
+    lines = [c.lines[0] for c in ax.containers]  # one error-bar line per convention
+    assert len(lines) == 2
+    np.testing.assert_allclose(lines[0].get_ydata(), [0.85, 0.7, 0.4])  # the family: alpha 0, 0.5, 1
+    np.testing.assert_allclose(lines[1].get_ydata(), [0.84, 0.69, 0.39])
+    assert len(ax.patches) == 2  # white-MSE's interval, once per convention
+    plt.close("all")
+
+
 def test_chapter_11_12_figures():
     rng = np.random.default_rng(0)
     errs = {"white-mse": dict(rel=rng.uniform(0.1, 1, 16), mode_mse=rng.uniform(0.01, 1, 16))}

@@ -423,6 +423,40 @@ def start_state_laws(starts: dict):
     return fig
 
 
+def protocol_score_vs_alpha(rows: list[dict], conventions, reference: str = "white-mse", ax=None):
+    """The protocol's score of the colored-noise family against the weight alpha of the CM loss (colored-MSE at 0,
+    the mixed arms, colored-CM at 1): `protocol.arm_table` rows, each arm pooled over its scored seeds with its
+    two-level 95% interval, one line per seed convention; the `reference` arm's pooled interval as a band."""
+    import matplotlib.pyplot as plt
+
+    from .protocol import CONVENTION_NAMES, alpha_family
+
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6.2, 3.4))
+    else:
+        fig = ax.figure
+    family = alpha_family(rows)
+    ref = next((r for r in rows if r["arm"] == reference), None)
+    for j, conv in enumerate(conventions):
+        a = np.array([x for x, _ in family])
+        s = [r[f"score_{conv}"] for _, r in family]
+        m = np.array([v["mean"] for v in s])
+        err = np.array([[v["mean"] - v["lo"] for v in s], [v["hi"] - v["mean"] for v in s]])
+        line = ax.errorbar(a + (j - 0.5) * 0.012, m, yerr=err, fmt="o-", capsize=3, label=CONVENTION_NAMES[conv])
+        if ref is not None:
+            r = ref[f"score_{conv}"]
+            ax.axhspan(r["lo"], r["hi"], color=line[0].get_color(), alpha=0.12)
+    if ref is not None:
+        ax.plot([], [], color="#7f7f7f", alpha=0.4, lw=6, label=f"{reference} (band: its interval)")
+    ax.set_xlabel(r"$\alpha$ of the loss (0: colored-MSE, 1: colored-CM)")
+    ax.set_ylabel("score (200 episodes per seed)")
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=8, loc="lower left")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
 # --- chapter 11: training ---------------------------------------------------------------------------------------
 
 

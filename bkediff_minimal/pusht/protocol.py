@@ -32,7 +32,8 @@ from .protocol_rollouts import EXPERIMENT, SHIPPED_ARMS, ProtocolConfig, evaluat
 from .study_plan import parse_unit, study_root, unit_name
 from .train import parse_arm
 
-__all__ = ["CONVENTION_NAMES", "EXPERIMENT", "SHIPPED_ARMS", "ProtocolConfig", "arm_pairs", "arm_seeds",
+__all__ = ["CONVENTION_NAMES", "EXPERIMENT", "SHIPPED_ARMS", "ProtocolConfig", "alpha_family", "arm_pairs",
+           "arm_seeds",
            "arm_table", "bootstrap_ci", "evaluate_policies", "evaluate_protocol", "format_arm_table",
            "format_table", "paired_difference", "pairwise", "policies", "policy_units", "pooled_ci",
            "pooled_difference", "protocol_table", "record", "record_command", "recorded_protocol",
@@ -202,6 +203,17 @@ def arm_table(res: dict, cfg: ProtocolConfig, units: dict[str, dict]) -> list[di
                                                                      if u["arm"] == a)})
                 row[f"{what}_{conv}"] = pooled_ci(m)
     return list(rows.values())
+
+
+def alpha_family(rows: list[dict]) -> list[tuple[float, dict]]:
+    """The colored-noise arms of `arm_table` rows as (alpha, row), by alpha: the loss alpha CM + (1 - alpha) MSE,
+    colored-MSE at 0, the mixed arms, colored-CM at 1 (the -xi arm, another parameterization, is not one of them)."""
+    family = []
+    for r in rows:
+        a = parse_arm(r["arm"])
+        if a["noise"] == "colored" and a["prediction"] == "eta":
+            family.append((a["alpha"], r))
+    return sorted(family, key=lambda ar: ar[0])
 
 
 def format_arm_table(rows: list[dict], conventions: Sequence[str]) -> str:
