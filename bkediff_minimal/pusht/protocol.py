@@ -33,8 +33,7 @@ from .study_plan import parse_unit, study_root, unit_name
 from .train import parse_arm
 
 __all__ = ["CONVENTION_NAMES", "EXPERIMENT", "SHIPPED_ARMS", "ProtocolConfig", "alpha_family", "arm_pairs",
-           "arm_seeds",
-           "arm_table", "bootstrap_ci", "evaluate_policies", "evaluate_protocol", "format_arm_table",
+           "arm_seeds", "arm_table", "bootstrap_ci", "evaluate_policies", "evaluate_protocol", "format_arm_table",
            "format_table", "paired_difference", "pairwise", "policies", "policy_units", "pooled_ci",
            "pooled_difference", "protocol_table", "record", "record_command", "recorded_protocol",
            "scored_policies", "unit_weights", "weights_dir"]
@@ -99,8 +98,8 @@ def evaluate_protocol(cfg: ProtocolConfig, work_root: str | Path | None = None) 
 
 
 def protocol_table(res: dict, cfg: ProtocolConfig) -> list[dict]:
-    """Rows per scored policy (the arms, then the units `res` holds): score and success with bootstrap intervals
-    under each convention."""
+    """Rows per scored policy (`scored_policies`: grouped by arm): score and success with bootstrap intervals under
+    each convention."""
     rows = []
     for a in scored_policies(res, cfg):
         row = {"arm": a}
