@@ -110,24 +110,34 @@ def trace_directions(noise: GaussianNoise, d: int, probes: str = "exact", n_prob
 
 def trace_C_hessian(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, noise: GaussianNoise,
                     probes: str = "exact", n_probes: int = 8, generator: torch.Generator | None = None,
-                    chunk: int | None = None, reduce: bool = True) -> torch.Tensor:
+                    chunk: int | None = None, reduce: bool = True,
+                    directions: torch.Tensor | None = None) -> torch.Tensor:
     """Tr(C Hess fn(x)) for each output entry of a batched fn: (B, t_p, d) -> (B, ...), shape (B, ...).
 
     Sum ('exact') or mean (Hutchinson) over directions z of the second directional derivative d^2/de^2
     fn(x + e z) = z^T Hess z. The Hutchinson estimate is unbiased: E[z^T H z] = Tr(H E[z z^T]) = Tr(C H).
     ``reduce=False`` returns the per-direction values (m, B, ...) instead (single-probe estimates for
     Hutchinson, the terms of the exact sum otherwise).
+
+    The directions are drawn here (`trace_directions`, one set shared by every row) unless `directions` (m, B, t_p,
+    d) gives each row its own: rows of several independent estimates (e.g. episodes, each with its own probes) then
+    go through the network in one batch. `probes` still says how they combine (sum for 'exact', mean otherwise).
     """
     B, d = x.shape[0], x.shape[-1]
-    Z = trace_directions(noise, d, probes, n_probes, generator, x.dtype).to(x.device)
+    if directions is None:
+        Z = trace_directions(noise, d, probes, n_probes, generator, x.dtype).to(x.device)
+    else:
+        Z = directions.to(device=x.device, dtype=x.dtype)
+        if Z.ndim != 4 or Z.shape[1] != B or Z.shape[2:] != x.shape[1:]:
+            raise ValueError(f"directions must be (m, B={B}, {x.shape[1]}, {d}), got {tuple(Z.shape)}")
     m = Z.shape[0]
     chunk = m if chunk is None else int(chunk)
     parts = []
     for i in range(0, m, chunk):
         Zc = Z[i:i + chunk]
         k = Zc.shape[0]
-        X = x.repeat(k, 1, 1)
-        V = Zc.repeat_interleave(B, dim=0)
+        X = x.repeat(k, 1, 1)  # row j * B + b is row b of x under the j-th direction
+        V = Zc.repeat_interleave(B, dim=0) if directions is None else Zc.reshape(k * B, *Zc.shape[2:])
         second = jvp(lambda y: jvp(fn, (y,), (V,))[1], (X,), (V,))[1]  # noqa: B023 - called right here
         parts.append(second.reshape(k, B, *second.shape[1:]))
     per = torch.cat(parts)
@@ -139,11 +149,13 @@ def trace_C_hessian(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor,
 # --------------------------------------------------------------------------------- forward operator
 def forward_residual(u: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x: torch.Tensor, s,
                      noise: GaussianNoise, probes: str = "exact", n_probes: int = 8,
-                     generator: torch.Generator | None = None, return_terms: bool = False):
+                     generator: torch.Generator | None = None, return_terms: bool = False,
+                     directions: torch.Tensor | None = None):
     """The paper's operator R_fwd[u](x, s) = d_s u + <-x/2, grad u> + 1/2 Tr(C Hess u), batched.
 
     `u(x, s)` maps (B, t_p, d), (B,) to (B,) (a scalar value function) or to any (B, ...) (component-wise).
-    Returns R of u's output shape, or a dict of the three terms with ``return_terms``.
+    Returns R of u's output shape, or a dict of the three terms with ``return_terms``. `directions`: each row's
+    own trace directions (`trace_C_hessian`).
     """
     s = torch.as_tensor(s, dtype=x.dtype)
     s = (s.expand(x.shape[0]) if s.ndim == 0 else s).clone()
@@ -153,7 +165,8 @@ def forward_residual(u: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x:
     d_s = jvp(lambda ss: u(x, ss), (s,), (torch.ones_like(s),))[1]
     drift = jvp(lambda y: u(y, s), (x,), (-x / 2,))[1]
     S = lambda k: s.repeat(k)
-    tr = trace_C_hessian(lambda y: u(y, S(y.shape[0] // x.shape[0])), x, noise, probes, n_probes, generator)
+    tr = trace_C_hessian(lambda y: u(y, S(y.shape[0] // x.shape[0])), x, noise, probes, n_probes, generator,
+                         directions=directions)
     R = d_s + drift + 0.5 * tr
     if return_terms:
         return {"residual": R, "d_s": d_s, "drift": drift, "trace": tr}
@@ -189,11 +202,12 @@ def ou_quadratic_expectation(A: torch.Tensor, noise: GaussianNoise, t_end: float
 # --------------------------------------------------------------------------------- reverse operator
 def reverse_residual(eps_s: EpsS, x: torch.Tensor, s, noise: GaussianNoise, probes: str = "exact",
                      n_probes: int = 8, generator: torch.Generator | None = None, return_terms: bool = False,
-                     chunk: int | None = None):
+                     chunk: int | None = None, directions: torch.Tensor | None = None):
     """R_rev[theta](x, s) = d_s h - <x/2 - eta/sqrt(1-e^{-s}), grad h> - 1/2 Tr(C Hess h), a (B, t_p, d) field.
 
     h = h_theta(x, s) = (x - sqrt(1-e^{-s}) eta_theta(x, s)) / e^{-s/2}; eta_theta = ``eps_s(x, s)`` with s (B,)
-    float OU times (use `continuous_eps` for a step-indexed network). Zero for the exact denoiser.
+    float OU times (use `continuous_eps` for a step-indexed network). Zero for the exact denoiser. `directions`:
+    each row's own trace directions (`trace_C_hessian`).
     """
     s = _check_xs(x, s, noise)
     x = x.detach()
@@ -204,7 +218,7 @@ def reverse_residual(eps_s: EpsS, x: torch.Tensor, s, noise: GaussianNoise, prob
     d_s = jvp(lambda ss: h(x, ss), (s,), (torch.ones_like(s),))[1]
     drift = jvp(lambda y: h(y, s), (x,), (v,))[1]
     tr = trace_C_hessian(lambda y: h(y, s.repeat(y.shape[0] // x.shape[0])), x, noise, probes, n_probes,
-                         generator, chunk)
+                         generator, chunk, directions=directions)
     R = d_s - drift - 0.5 * tr
     if return_terms:
         return {"residual": R, "d_s": d_s, "drift": drift, "trace": tr}

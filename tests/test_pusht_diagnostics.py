@@ -172,6 +172,40 @@ def test_residuals_with_probes_independent_of_batching(forward):
         np.testing.assert_allclose(a[k], b[k], rtol=1e-5)
 
 
+@pytest.mark.parametrize("probes", [0, 3])
+def test_episodes_sharing_network_calls_get_the_residuals_of_one_episode_per_call(probes):
+    """Several episodes in one call (rows of one call span episodes, each row with its episode's own noise and
+    probes) give each episode what it gets alone, up to the network's rounding at another batch size."""
+    from bkediff_minimal.pusht.diagnostics import residuals_of_episodes
+
+    pol = _policy("colored-cm")
+    items = [(*_inputs(M=m, seed=i), 10 + i) for i, m in enumerate((5, 3, 4))]
+    alone = [residuals_at(pol, o, c, steps=(20, 60), probes=probes, seed=s) for o, c, s in items]
+    for rows in (64, 4):  # every episode in one call; calls that cut through episodes
+        together = residuals_of_episodes(pol, items, steps=(20, 60), probes=probes, rows_per_call=rows)
+        assert len(together) == len(items)
+        for a, b in zip(alone, together):
+            assert set(a) == set(b)
+            for k in a:
+                np.testing.assert_allclose(b[k], a[k], rtol=1e-4, atol=1e-6)
+    assert not np.allclose(alone[0]["rev"][:3], alone[1]["rev"])  # the episodes differ: the check has teeth
+
+
+def test_episodes_residuals_of_rollouts_match_episode_residuals():
+    from bkediff_minimal.pusht.diagnostics import episodes_residuals
+
+    pol = _policy("white-mse")
+    eps = [run_episode(pol, seed=100_000 + i, max_steps=24, record_states=True) for i in range(2)]
+    together = episodes_residuals(pol, eps, [7, 8], steps=(20,), probes=2)
+    for e, s, b in zip(eps, [7, 8], together):
+        a = episode_residuals(pol, e, steps=(20,), probes=2, seed=s)
+        np.testing.assert_array_equal(a["k"], b["k"])
+        for k in ("rev", "rev_cm", "fwd"):
+            np.testing.assert_allclose(b[k], a[k], rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match="one seed per episode"):
+        episodes_residuals(pol, eps, [7])
+
+
 def test_residuals_bad_steps_and_probes():
     pol = _policy()
     obs, chunks = _inputs(M=2)

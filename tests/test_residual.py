@@ -133,6 +133,28 @@ def test_hutchinson_is_unbiased(noise, probes):
     assert (mean - exact).abs().max() < 0.15 * exact.abs().max()  # and it concentrates
 
 
+def test_per_row_directions_give_each_row_its_own_estimate(noise):
+    """Rows with their own probes in one batch equal each row estimated alone with those probes."""
+    den = mixture(noise)
+    x, s = points(B=3)
+    h = lambda y: (y - torch.sqrt(1 - torch.exp(-s.repeat(y.shape[0] // 3))).view(-1, 1, 1)
+                   * den.eps_s(y, s.repeat(y.shape[0] // 3))) * torch.exp(s.repeat(y.shape[0] // 3) / 2).view(-1, 1, 1)
+    g = torch.Generator().manual_seed(0)
+    Zs = [trace_directions(noise, D, "gaussian", 4, g, D64) for _ in range(3)]  # one probe set per row
+    together = trace_C_hessian(h, x, noise, "gaussian", directions=torch.stack(Zs, dim=1))
+    for b in range(3):
+        hb = lambda y, b=b: (y - torch.sqrt(1 - torch.exp(-s[b:b + 1].repeat(y.shape[0]))).view(-1, 1, 1)
+                             * den.eps_s(y, s[b:b + 1].repeat(y.shape[0]))) \
+            * torch.exp(s[b:b + 1].repeat(y.shape[0]) / 2).view(-1, 1, 1)
+        alone = trace_C_hessian(hb, x[b:b + 1], noise, "gaussian", directions=Zs[b][:, None])
+        assert torch.allclose(together[b], alone[0], rtol=1e-12, atol=1e-12)
+    shared = trace_C_hessian(h, x, noise, "gaussian", directions=Zs[0][:, None].expand(-1, 3, -1, -1))
+    assert torch.allclose(shared, trace_C_hessian(h, x, noise, "gaussian", n_probes=4,
+                                                  generator=torch.Generator().manual_seed(0)), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="directions must be"):
+        trace_C_hessian(h, x, noise, "gaussian", directions=Zs[0])
+
+
 def test_network_residual_runs_and_detects_perturbation():
     torch.manual_seed(0)
     sch, noise = NoiseSchedule(), ColoredNoise(16)

@@ -28,7 +28,14 @@ import torch
 from scipy.stats import rankdata
 
 from ..diffusion import q_sample
-from ..residual import continuous_eps, forward_residual, h_norm, posterior_mean_from_eps, reverse_residual
+from ..residual import (
+    continuous_eps,
+    forward_residual,
+    h_norm,
+    posterior_mean_from_eps,
+    reverse_residual,
+    trace_directions,
+)
 
 
 def call_steps(length: int, action_horizon: int) -> np.ndarray:
@@ -69,8 +76,20 @@ def residuals_at(policy, obs: np.ndarray, chunks: np.ndarray, steps: Sequence[in
     Keys 'rev', 'rev_cm' and (with `forward`) 'fwd' (see the module docstring). `obs` (M, obs_horizon, 5) and
     `chunks` (M, t_p, 2) are in env units; `steps` are diffusion steps in [0, num_train_timesteps); the noise and
     the Hutchinson probes (`probes` colored Gaussian probes; 0 = the exact trace) are drawn from `seed`: per step,
-    the noise of all M chunks, then one set of probes shared by every batch of that step, so the result does not
-    depend on `batch`.
+    the noise of all M chunks, then one set of probes shared by every chunk, so the result does not depend on
+    `batch` (the chunks per network call).
+    """
+    return residuals_of_episodes(policy, [(obs, chunks, seed)], steps, probes, forward, rows_per_call=batch)[0]
+
+
+def residuals_of_episodes(policy, items: Sequence[tuple], steps: Sequence[int] = (10, 50), probes: int = 4,
+                          forward: bool = True, rows_per_call: int = 64) -> list[dict[str, np.ndarray]]:
+    """`residuals_at` of several episodes at once: `items` are (obs, chunks, seed) of each, the result one dict per
+    item. Each episode's noise and probes come from its own generator exactly as `residuals_at` draws them; the
+    chunks of all episodes then go through the network together, `rows_per_call` at a time, each row with its
+    episode's probes (`residual.trace_C_hessian`'s per-row directions). Several episodes per call cost less per
+    chunk than one (`benchmarks/pusht_residual_batch.py`); the values agree with one episode per call up to the
+    rounding of the network at another batch size.
     """
     sch, noise = policy.schedule, policy.noise
     T = len(sch.s)
@@ -80,34 +99,46 @@ def residuals_at(policy, obs: np.ndarray, chunks: np.ndarray, steps: Sequence[in
     if probes < 0:
         raise ValueError(f"probes must be >= 0 (0 = exact trace), got {probes}")
     kind, n_pr = ("exact", 8) if probes == 0 else ("gaussian", int(probes))
-    obs_t = policy.obs_normalizer.normalize(torch.as_tensor(np.asarray(obs), dtype=torch.float32))
-    x0 = policy.action_normalizer.normalize(torch.as_tensor(np.asarray(chunks), dtype=torch.float32))
-    M = len(x0)
-    gen = torch.Generator().manual_seed(int(seed))
-    out = {k: np.zeros((M, len(steps))) for k in (("rev", "rev_cm", "fwd") if forward else ("rev", "rev_cm"))}
+    obs_t, xts, z_rev, z_fwd, sizes = [], {t: [] for t in steps}, {t: [] for t in steps}, {t: [] for t in steps}, []
+    for obs, chunks, seed in items:  # every random draw of one episode, in residuals_at's order
+        o = policy.obs_normalizer.normalize(torch.as_tensor(np.asarray(obs), dtype=torch.float32))
+        x0 = policy.action_normalizer.normalize(torch.as_tensor(np.asarray(chunks), dtype=torch.float32))
+        M, d = len(x0), x0.shape[-1]
+        gen = torch.Generator().manual_seed(int(seed))
+        for t in steps:
+            xt, _ = q_sample(x0, torch.full((M,), t), noise, sch, generator=gen)
+            xts[t].append(xt)
+            for zs in (z_rev, z_fwd) if forward else (z_rev,):  # reverse_residual's probes, then forward_residual's
+                zs[t].append(trace_directions(noise, d, kind, n_pr, gen, xt.dtype)[:, None].expand(-1, M, -1, -1))
+        obs_t.append(o)
+        sizes.append(M)
+    obs_t = torch.cat(obs_t)
+    keys = ("rev", "rev_cm", "fwd") if forward else ("rev", "rev_cm")
+    out = {k: np.zeros((len(obs_t), len(steps))) for k in keys}
     was = policy.training
     policy.eval()
     try:
         for j, t in enumerate(steps):
-            tt = torch.full((M,), t)
-            xt, _ = q_sample(x0, tt, noise, sch, generator=gen)
-            probe_state = gen.get_state()  # every batch draws the same probes (as one batch of M would)
-            for i in range(0, M, batch):
-                gen.set_state(probe_state)
-                sl = slice(i, i + batch)
+            xt, zr = torch.cat(xts[t]), torch.cat(z_rev[t], dim=1)
+            zf = torch.cat(z_fwd[t], dim=1) if forward else None
+            for i in range(0, len(xt), int(rows_per_call)):
+                sl = slice(i, i + int(rows_per_call))
                 eps_s = continuous_eps(policy.eps, sch, cond=obs_t[sl])
                 s = sch.s[t].float().expand(xt[sl].shape[0])
-                R = reverse_residual(eps_s, xt[sl], s, noise, probes=kind, n_probes=n_pr, generator=gen).detach()
+                R = reverse_residual(eps_s, xt[sl], s, noise, probes=kind, n_probes=n_pr,
+                                     directions=zr[:, sl]).detach()
                 out["rev"][sl, j] = h_norm(R).numpy()
                 w = noise.whiten(R)
                 out["rev_cm"][sl, j] = torch.sqrt((w ** 2).mean((-2, -1))).numpy()
                 if forward:
                     h = lambda y, ss: posterior_mean_from_eps(eps_s, y, ss)  # noqa: B023 - used in this pass
-                    F = forward_residual(h, xt[sl], s, noise, probes=kind, n_probes=n_pr, generator=gen).detach()
+                    F = forward_residual(h, xt[sl], s, noise, probes=kind, n_probes=n_pr,
+                                         directions=zf[:, sl]).detach()
                     out["fwd"][sl, j] = h_norm(F).numpy()
     finally:
         policy.train(was)
-    return out
+    ends = np.cumsum([0, *sizes])
+    return [{k: v[a:b] for k, v in out.items()} for a, b in zip(ends[:-1], ends[1:])]
 
 
 def episode_residuals(policy, episode: dict, steps: Sequence[int] = (10, 50), probes: int = 4, seed: int = 0,
@@ -124,6 +155,22 @@ def episode_residuals(policy, episode: dict, steps: Sequence[int] = (10, 50), pr
                                    spec.pred_horizon, ah)
     out = residuals_at(policy, hist, chunks, steps, probes, seed, forward=forward)
     out["k"] = ks
+    return out
+
+
+def episodes_residuals(policy, episodes: Sequence[dict], seeds: Sequence[int], steps: Sequence[int] = (10, 50),
+                       probes: int = 4, forward: bool = True, rows_per_call: int = 304) -> list[dict[str, np.ndarray]]:
+    """`episode_residuals` of several recorded rollouts, episode i with seed ``seeds[i]``, their chunks sharing
+    network calls (`residuals_of_episodes`, `rows_per_call` chunks per call: eight 300-step episodes)."""
+    if len(seeds) != len(episodes):
+        raise ValueError(f"need one seed per episode, got {len(seeds)} seeds for {len(episodes)} episodes")
+    spec = policy.spec
+    calls = [call_inputs(e["states"], e["actions"], int(e["length"]), spec.obs_horizon, spec.pred_horizon,
+                         spec.action_horizon) for e in episodes]
+    out = residuals_of_episodes(policy, [(hist, chunks, s) for (_, hist, chunks), s in zip(calls, seeds)], steps,
+                                probes, forward, rows_per_call)
+    for r, (ks, _, _) in zip(out, calls):
+        r["k"] = ks
     return out
 
 

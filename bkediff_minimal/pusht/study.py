@@ -183,11 +183,17 @@ def _diag_stage(cfg: PushTStudyConfig, work: Path, sampler: str) -> dict:
     policy = DiffusionPolicy.load(work / "policy.pt")
     per_call = {k: [] for k in ("rev", "rev_cm", "fwd")}
     t0 = time.perf_counter()
+    episodes = []
     for i in range(len(ev["length"])):
         L = int(ev["length"][i])
-        episode = dict(states=ev["states"][i, :L + 1], actions=ev["actions"][i, :L], length=L)
-        r = diagnostics.episode_residuals(policy, episode, cfg.residual_steps, cfg.residual_probes,
-                                          seed=cfg.residual_seed + i)
+        episodes.append(dict(states=ev["states"][i, :L + 1], actions=ev["actions"][i, :L], length=L))
+    seeds = [cfg.residual_seed + i for i in range(len(episodes))]
+    if cfg.eval_batch_size > 1:  # lockstep: the episodes' chunks share network calls (same draws per episode)
+        results = diagnostics.episodes_residuals(policy, episodes, seeds, cfg.residual_steps, cfg.residual_probes)
+    else:  # one episode per call, as the recorded study ran
+        results = [diagnostics.episode_residuals(policy, e, cfg.residual_steps, cfg.residual_probes, seed=s)
+                   for e, s in zip(episodes, seeds)]
+    for r in results:
         for k in per_call:
             per_call[k].append(r[k].mean(axis=1))  # mean over the diffusion steps, per call
     wall = time.perf_counter() - t0

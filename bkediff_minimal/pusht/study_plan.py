@@ -72,7 +72,7 @@ class PushTStudyConfig(ExperimentConfig):
     residual_steps: tuple = (10, 50)
     residual_probes: int = 4
     residual_seed: int = 0
-    eval_batch_size: int = 1  # episodes stepped in lockstep (1: one by one, as the recorded study ran)
+    eval_batch_size: int = 1  # episodes stepped in lockstep, and their residuals batched (1: one by one, as recorded)
     SIZES: ClassVar[dict] = {
         "ci": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="ci", n_episodes=2, max_steps=24,
                    score_steps=16, samplers=("ddim3-eta1", "ddim3"), residual_steps=(10,), residual_probes=1),
