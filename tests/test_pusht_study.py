@@ -123,6 +123,24 @@ def test_run_plan_finishes_and_resumes(ci_study):
         assert 0 < t["fraction_of_peak"] < 1.5 and t["flops_per_sample"] > 0
 
 
+def test_lockstep_study_batches_the_residuals_of_its_episodes_to_the_same_values(ci_study, tmp_path):
+    """A lockstep study (eval_batch_size > 1) computes the residual diagnostics of all its episodes in shared
+    network calls; the values are those of one episode per call (the recorded study's way) up to rounding."""
+    import dataclasses
+    import shutil
+
+    cfg, root, _ = ci_study
+    unit = root / study.unit_name(*study.parse_unit(cfg.plan[0]))
+    work = tmp_path / unit.name
+    shutil.copytree(unit, work, ignore=shutil.ignore_patterns("diag.*"))
+    batched = study._diag_stage(dataclasses.replace(cfg, eval_batch_size=2), work, cfg.samplers[0])
+    one_by_one = np.load(unit / "diag.npz")
+    again = np.load(work / "diag.npz")
+    for k in ("rev", "rev_cm", "fwd"):
+        np.testing.assert_allclose(again[k], one_by_one[k], rtol=1e-4, atol=1e-6)
+    assert batched["rev_mean"] == pytest.approx(study.load_unit(unit)["diag"]["rev_mean"], rel=1e-4)
+
+
 def test_collect_and_claims(ci_study):
     cfg, root, _ = ci_study
     s = study_report.collect(cfg, root)
