@@ -93,7 +93,8 @@ def main(argv=None) -> int:
     from bkediff_minimal.pusht.train import PolicyTrainConfig, train_policy
 
     cfg = PolicyTrainConfig.for_profile("book", arm="white-mse", steps=a.steps, lr=1e-3, warmup_steps=100,
-                                        batch_size=256, sampler="ddim", num_inference_steps=10)
+                                        batch_size=256, sampler="ddim", num_inference_steps=10,
+                                        down_dims=(32, 64, 128), diffusion_step_embed_dim=32)
     work = Path(a.out) / f"w{a.width}-d{a.depth}-steps{a.steps}"
     r = train_policy(cfg, work, show_progress=True)
     params = sum(p.numel() for p in r.policy.model.parameters())

@@ -32,6 +32,7 @@ threads, arm, steps, out = int(sys.argv[1]), sys.argv[2], int(sys.argv[3]), sys.
 torch.set_num_threads(threads)
 from bkediff_minimal.pusht.train import PolicyTrainConfig, train_policy
 cfg = PolicyTrainConfig.for_profile("book", arm=arm, steps=steps, warmup_steps=min(100, steps // 4),
+                                    down_dims=(32, 64, 128), diffusion_step_embed_dim=32, batch_size=256,
                                     checkpoint_every=10**9)
 t0 = time.perf_counter()
 r = train_policy(cfg, out, show_progress=False, log=lambda s: None)

@@ -40,7 +40,7 @@ def _setup(batch: int):
     from bkediff_minimal.pusht.train import PolicyTrainConfig
 
     torch.manual_seed(0)
-    cfg = PolicyTrainConfig.for_profile("book", arm="white-mse")
+    cfg = PolicyTrainConfig.for_profile("full", arm="white-mse")  # the 1.0M-parameter net
     policy = DiffusionPolicy(cfg.policy_spec())
     net = copy.deepcopy(policy.model)
     g = torch.Generator().manual_seed(1)

@@ -96,14 +96,16 @@ _SpecFields = dataclasses.make_dataclass(
 class PolicyTrainConfig(ExperimentConfig, _SpecFields):
     """One training run of a PushT diffusion policy (fields side by side per profile: `PolicyTrainConfig.table()`).
 
-    Sizes: ``ci`` a 70k-parameter net for a few steps on 4 demonstrations (code paths only); ``book`` the
-    1.0M-parameter net (down_dims 32-64-128, the size that trains at ~1k samples/s on one core) for 1,600 steps
-    (410k samples, 5-7 minutes); ``full`` the same net for 9,400 steps = 2.4M samples (Diffusion Policy's state
-    recipe, ~100 epochs of 200 demonstrations), recorded once (docs/DESIGN.md, "Recorded runs"); ``paper`` an
-    ~8M-parameter net (P15) with the paper's lr 1e-4 and batch 256 for 50k steps (the paper gives no step count).
-    The learning rate of ``book`` and ``full`` is 1e-3, not Diffusion Policy's 1e-4: the recipe sweep
-    (`benchmarks/pusht_recipe_sweep.py`, docs/decisions/0001-pusht-recipe.md) found it better at every budget up to 1.2M
-    samples for both the white-MSE and the xi-parameterized colored-CM arm.
+    Sizes: ``ci`` a 70k-parameter net for a few steps on 4 demonstrations (code paths only); ``book`` a
+    0.27M-parameter net (down_dims 16-32-64) for 6,500 steps of batch 128 (832k samples, about 6 minutes of one
+    core: of the widths and batch sizes `benchmarks/pusht_live_recipe.py` compares at that budget it scores best,
+    docs/decisions/0001-pusht-recipe.md); ``full`` the 1.0M-parameter net (down_dims 32-64-128) for 9,400 steps
+    of batch 256 = 2.4M samples (Diffusion Policy's state recipe, ~100 epochs of 200 demonstrations), recorded
+    once (docs/DESIGN.md, "Recorded runs"); ``paper`` an ~8M-parameter net (P15) with the paper's lr 1e-4 and batch
+    256 for 50k steps (the paper gives no step count). The learning rate of ``book`` and ``full`` is 1e-3, not
+    Diffusion Policy's 1e-4: the recipe sweep (`benchmarks/pusht_recipe_sweep.py`,
+    docs/decisions/0001-pusht-recipe.md) found it better at every budget up to 1.2M samples for both the white-MSE
+    and the xi-parameterized colored-CM arm.
 
     The policy's fields (horizons, noise length scale / variance / nu, network sizes, schedule length, sampler,
     DDIM eta, clipping) are `PolicySpec`'s own (`SPEC_FIELDS`, same names and defaults), passed on by `policy_spec`.
@@ -129,7 +131,8 @@ class PolicyTrainConfig(ExperimentConfig, _SpecFields):
         "ci": dict(down_dims=(16, 32), diffusion_step_embed_dim=16, batch_size=32, steps=6, warmup_steps=2,
                    n_demos=4, n_val_episodes=2, n_val_windows=64, checkpoint_every=3, sampler="ddim",
                    num_inference_steps=5),
-        "book": {},
+        # six minutes of one core: the smaller net's twice-as-many samples and more, smaller steps beat the 1.0M net
+        "book": dict(down_dims=(16, 32, 64), diffusion_step_embed_dim=16, batch_size=128, steps=6500),
         "full": dict(steps=9400, warmup_steps=500),
         "paper": dict(down_dims=(88, 176, 352), diffusion_step_embed_dim=128, steps=50_000, warmup_steps=500,
                       lr=1e-4),

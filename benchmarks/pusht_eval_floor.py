@@ -1,0 +1,125 @@
+"""Where the time of a batched PushT evaluation goes, and the fastest it could be on this CPU.
+
+    python benchmarks/pusht_eval_floor.py [--before 5587fcd] [--episodes 50] [--workers 2]
+
+One worker's share of the episodes (``--episodes / --workers``; the workers run side by side on their own cores, so
+a worker's time is the evaluation's wall time) of the shipped white-MSE policy (DDIM-10, eta 1) is run in lockstep
+in a fresh process with one torch thread, three times:
+
+1. plain, for the wall time;
+2. under the torch profiler, for the share of the policy's time spent in the convolutions (``aten::*convolution*``
+   self time: oneDNN's kernels, the part no Python or framework change can remove at these shapes), the rest of
+   the network (GroupNorm, Mish, FiLM, the linear layers, the framework's per-operator cost) and the environment
+   (pymunk and the coverage reward);
+3. with the environment's ``step`` timed on its own (the rest of that run's time is the policy's).
+
+The *floor* is the time left if everything but the convolutions and the environment cost nothing. The ratio of the
+earlier commit's one-by-one wall time (run in the same invocation, as `pusht_eval_bench.py` does) to that floor is
+the largest speed-up any change of the evaluator's own code could give, short of fewer FLOPs (a smaller network,
+fewer sampler steps) or faster convolution kernels.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+WEIGHTS = ROOT / "results" / "pusht" / "weights" / "white-mse.pt"
+
+SHARE = r"""
+import json, sys, time, torch
+torch.set_num_threads(1)
+from torch.profiler import ProfilerActivity, profile
+from bkediff_minimal.pusht import env as penv
+from bkediff_minimal.pusht.evaluate import run_episodes
+from bkediff_minimal.pusht.policy import policy_factory
+weights, n = sys.argv[1], int(sys.argv[2])
+seeds = [100000 + i for i in range(n)]
+policy = policy_factory(weights, "ddim", 10, 1.0)()
+run_episodes(policy, seeds[:2], max_steps=16)  # warm-up: oneDNN primitives, first allocations
+t0 = time.perf_counter()
+ref = run_episodes(policy, seeds)
+wall = time.perf_counter() - t0
+with profile(activities=[ProfilerActivity.CPU]) as prof:
+    run_episodes(policy, seeds)
+ev = prof.key_averages()
+conv = sum(e.self_cpu_time_total for e in ev if "convolution" in e.key) / 1e6
+env_s, step = [0.0], penv.PushTEnv.step
+def timed(self, action):
+    t = time.perf_counter()
+    out = step(self, action)
+    env_s[0] += time.perf_counter() - t
+    return out
+penv.PushTEnv.step = timed
+t0 = time.perf_counter()
+run_episodes(policy, seeds)
+wall_timed = time.perf_counter() - t0
+print(json.dumps({"wall_s": wall, "conv_s_profiled": conv,
+                  "env_s": env_s[0], "wall_timed_s": wall_timed, "steps": int(sum(r["length"] for r in ref)),
+                  "score": float(sum(r["max_reward"] for r in ref) / n)}))
+"""
+
+BEFORE = r"""
+import json, sys, time, torch
+torch.set_num_threads(1)
+from bkediff_minimal.pusht.evaluate import PushTEvalConfig, evaluate
+from bkediff_minimal.pusht.policy import policy_factory
+weights, n, workers = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+t0 = time.perf_counter()
+r = evaluate(policy_factory(weights, "ddim", 10, 1.0), PushTEvalConfig(n_episodes=n, max_steps=300, n_workers=workers),
+             desc="bench")
+print(json.dumps({"wall_s": time.perf_counter() - t0, "score": r["mean_score"]}))
+"""
+
+
+def _py(code: str, tree: Path, *args) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(tree), BKEDIFF_PROGRESS="0", OMP_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", code, *map(str, args)], env=env, capture_output=True, text=True,
+                         check=True, cwd=tree)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--before", default="5587fcd", help="the commit before batched evaluation (default 5587fcd)")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--workers", type=int, default=2)
+    a = p.parse_args(argv)
+    if not 1 <= a.workers <= a.episodes:
+        p.error(f"--workers must lie in [1, --episodes={a.episodes}], got {a.workers}")
+    share = -(-a.episodes // a.workers)
+    with tempfile.TemporaryDirectory(prefix="bench_before_") as tmp:
+        wt = Path(tmp) / "before"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), a.before], check=True,
+                       capture_output=True)
+        try:
+            before = _py(BEFORE, wt, WEIGHTS, a.episodes, a.workers)
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
+    s = _py(SHARE, ROOT, WEIGHTS, share)
+    # The convolutions' self time under the profiler: each call takes ~100 us, the profiler's own cost ~1 us a call.
+    policy_s = s["wall_timed_s"] - s["env_s"]
+    conv_s = min(s["conv_s_profiled"], policy_s)
+    floor = conv_s + s["env_s"]
+    b = before["wall_s"]
+    print(f"{a.episodes} episodes, {a.workers} workers: one worker's {share} episodes in lockstep, "
+          f"{s['steps']} environment steps, score {s['score']:.3f}")
+    rows = [("before: one by one, all workers", b),
+            ("now: lockstep, one worker's share", s["wall_s"]),
+            ("  of which the environment", s["env_s"]),
+            ("  of which the network and its Python", policy_s),
+            ("  of which the convolutions", conv_s),
+            ("floor: convolutions + environment", floor)]
+    print(f"{'':<40} {'s':>7} {'before / this':>14}")
+    for k, v in rows:
+        print(f"{k:<40} {v:7.2f} {b / v if v > 0 else float('inf'):13.1f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
