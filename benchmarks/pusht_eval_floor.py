@@ -1,12 +1,12 @@
 """Where the time of a batched PushT evaluation goes, and the fastest it could be on this CPU.
 
-    python benchmarks/pusht_eval_floor.py [--before 5587fcd] [--episodes 50] [--workers 2]
+    python benchmarks/pusht_eval_floor.py [--before 5587fcd] [--episodes 50] [--workers 2] [--repeats 3]
 
 One worker's share of the episodes (``--episodes / --workers``; the workers run side by side on their own cores, so
 a worker's time is the evaluation's wall time) of the shipped white-MSE policy (DDIM-10, eta 1) is run in lockstep
 in a fresh process with one torch thread, three times:
 
-1. plain, for the wall time;
+1. plain, for the wall time (the median of ``--repeats`` runs);
 2. under the torch profiler, for the share of the policy's time spent in the convolutions (``aten::*convolution*``
    self time: oneDNN's kernels, the part no Python or framework change can remove at these shapes), the rest of
    the network (GroupNorm, Mish, FiLM, the linear layers, the framework's per-operator cost) and the environment
@@ -38,13 +38,16 @@ from torch.profiler import ProfilerActivity, profile
 from bkediff_minimal.pusht import env as penv
 from bkediff_minimal.pusht.evaluate import run_episodes
 from bkediff_minimal.pusht.policy import policy_factory
-weights, n = sys.argv[1], int(sys.argv[2])
+weights, n = sys.argv[1], int(sys.argv[2])  # argv[3]: repeats of the plain run
 seeds = [100000 + i for i in range(n)]
 policy = policy_factory(weights, "ddim", 10, 1.0)()
 run_episodes(policy, seeds[:2], max_steps=16)  # warm-up: oneDNN primitives, first allocations
-t0 = time.perf_counter()
-ref = run_episodes(policy, seeds)
-wall = time.perf_counter() - t0
+walls = []
+for _ in range(int(sys.argv[3])):
+    t0 = time.perf_counter()
+    ref = run_episodes(policy, seeds)
+    walls.append(time.perf_counter() - t0)
+wall = sorted(walls)[len(walls) // 2]
 with profile(activities=[ProfilerActivity.CPU]) as prof:
     run_episodes(policy, seeds)
 ev = prof.key_averages()
@@ -89,7 +92,10 @@ def main(argv=None) -> int:
     p.add_argument("--before", default="5587fcd", help="the commit before batched evaluation (default 5587fcd)")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=3, help="runs of the before and the plain timing (median)")
     a = p.parse_args(argv)
+    if not 1 <= a.repeats <= 20:
+        p.error(f"--repeats must lie in [1, 20], got {a.repeats}")
     if not 1 <= a.workers <= a.episodes:
         p.error(f"--workers must lie in [1, --episodes={a.episodes}], got {a.workers}")
     share = -(-a.episodes // a.workers)
@@ -98,26 +104,27 @@ def main(argv=None) -> int:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), a.before], check=True,
                        capture_output=True)
         try:
-            before = _py(BEFORE, wt, WEIGHTS, a.episodes, a.workers)
+            runs = [_py(BEFORE, wt, WEIGHTS, a.episodes, a.workers)["wall_s"] for _ in range(a.repeats)]
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
-    s = _py(SHARE, ROOT, WEIGHTS, share)
+    s = _py(SHARE, ROOT, WEIGHTS, share, a.repeats)
     # The convolutions' self time under the profiler: each call takes ~100 us, the profiler's own cost ~1 us a call.
     policy_s = s["wall_timed_s"] - s["env_s"]
     conv_s = min(s["conv_s_profiled"], policy_s)
     floor = conv_s + s["env_s"]
-    b = before["wall_s"]
+    b = sorted(runs)[len(runs) // 2]  # the median: two workers side by side vary by about 10%
     print(f"{a.episodes} episodes, {a.workers} workers: one worker's {share} episodes in lockstep, "
           f"{s['steps']} environment steps, score {s['score']:.3f}")
-    rows = [("before: one by one, all workers", b),
-            ("now: lockstep, one worker's share", s["wall_s"]),
-            ("  of which the environment", s["env_s"]),
-            ("  of which the network and its Python", policy_s),
-            ("  of which the convolutions", conv_s),
-            ("floor: convolutions + environment", floor)]
-    print(f"{'':<40} {'s':>7} {'before / this':>14}")
-    for k, v in rows:
-        print(f"{k:<40} {v:7.2f} {b / v if v > 0 else float('inf'):13.1f}x")
+    print(f"{'':<44} {'s':>7} {'before / this':>14}")
+    print(f"{'before: one by one, all workers':<44} {b:7.2f}")
+    print(f"{'now: lockstep, one worker (environment timed)':<44} {s['wall_timed_s']:7.2f} "
+          f"{b / s['wall_timed_s']:13.1f}x")
+    for k, v in (("  the environment", s["env_s"]), ("  the policy: network, sampler, Python", policy_s),
+                 ("    of which the convolutions", conv_s)):
+        print(f"{k:<44} {v:7.2f}")
+    print(f"{'floor: convolutions + environment':<44} {floor:7.2f} {b / floor:13.1f}x")
+    print(f"(the same share without the environment's timer, median of {a.repeats}: {s['wall_s']:.2f} s, "
+          f"{b / s['wall_s']:.1f}x; before: median of {a.repeats})")
     return 0
 
 
