@@ -28,8 +28,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-WEIGHTS = ROOT / "results" / "pusht" / "weights" / "white-mse.pt"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from pusht_eval_bench import ROOT, WEIGHTS, run  # noqa: E402  (the earlier commit's one-by-one evaluation)
 
 SHARE = r"""
 import json, sys, time, torch
@@ -67,19 +67,6 @@ print(json.dumps({"wall_s": wall, "conv_s_profiled": conv,
                   "score": float(sum(r["max_reward"] for r in ref) / n)}))
 """
 
-BEFORE = r"""
-import json, sys, time, torch
-torch.set_num_threads(1)
-from bkediff_minimal.pusht.evaluate import PushTEvalConfig, evaluate
-from bkediff_minimal.pusht.policy import policy_factory
-weights, n, workers = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-t0 = time.perf_counter()
-r = evaluate(policy_factory(weights, "ddim", 10, 1.0), PushTEvalConfig(n_episodes=n, max_steps=300, n_workers=workers),
-             desc="bench")
-print(json.dumps({"wall_s": time.perf_counter() - t0, "score": r["mean_score"]}))
-"""
-
-
 def _py(code: str, tree: Path, *args) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree), BKEDIFF_PROGRESS="0", OMP_NUM_THREADS="1")
     out = subprocess.run([sys.executable, "-c", code, *map(str, args)], env=env, capture_output=True, text=True,
@@ -104,7 +91,7 @@ def main(argv=None) -> int:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), a.before], check=True,
                        capture_output=True)
         try:
-            runs = [_py(BEFORE, wt, WEIGHTS, a.episodes, a.workers)["wall_s"] for _ in range(a.repeats)]
+            runs = [run(wt, a.episodes, a.workers, 1)["wall_s"] for _ in range(a.repeats)]
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
     s = _py(SHARE, ROOT, WEIGHTS, share, a.repeats)
