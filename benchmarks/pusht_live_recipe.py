@@ -2,8 +2,8 @@
 
     python benchmarks/pusht_live_recipe.py [--runs w32-b256-410k,w32-b64-340k] [--jobs 2] [--table]
 
-Each run trains the `book` white-MSE policy (lr 1e-3, 100 warm-up steps, the cosine
-schedule and power-law EMA of `pusht.train`, seed 0) from scratch for a fixed number of samples at one batch size,
+Each run trains the white-MSE policy (lr 1e-3, 100 warm-up steps, the cosine schedule and power-law EMA of
+`pusht.train`, seed 0) from scratch for a fixed number of samples at one batch size,
 on one torch thread, then scores its EMA weights on 50 episodes of Diffusion Policy's test seeds (300 steps) with
 both of the study's samplers (DDIM-10 with eta 1, the headline, and eta 0), in lockstep batches as the book does.
 ``--jobs 2`` runs two at once, one per core, as the book trains its two live policies; samples per second are

@@ -131,7 +131,7 @@ class PolicyTrainConfig(ExperimentConfig, _SpecFields):
         "ci": dict(down_dims=(16, 32), diffusion_step_embed_dim=16, batch_size=32, steps=6, warmup_steps=2,
                    n_demos=4, n_val_episodes=2, n_val_windows=64, checkpoint_every=3, sampler="ddim",
                    num_inference_steps=5),
-        # six minutes of one core: the smaller net's twice-as-many samples and more, smaller steps beat the 1.0M net
+        # six minutes of one core: the smaller net's 1.8x samples per second and more, smaller steps beat the 1.0M net
         "book": dict(down_dims=(16, 32, 64), diffusion_step_embed_dim=16, batch_size=128, steps=6500),
         "full": dict(steps=9400, warmup_steps=500),
         "paper": dict(down_dims=(88, 176, 352), diffusion_step_embed_dim=128, steps=50_000, warmup_steps=500,
