@@ -29,6 +29,7 @@ from bkediff_minimal.nets import ConditionalUnet1D, count_parameters
 from bkediff_minimal.noise import WhiteNoise
 from bkediff_minimal.pusht.study import matmul_peak_gflops
 from bkediff_minimal.pusht.train import ema_update
+from bkediff_minimal.training import adamw
 
 WIDTHS = [((16, 32, 64), 16), ((32, 64, 128), 32), ((64, 128, 256), 64)]
 
@@ -44,7 +45,7 @@ def flops_per_sample(model: torch.nn.Module, batch: int = 32) -> float:
 def train_samples_per_s(model: torch.nn.Module, batch: int = 256, steps: int = 20, warmup: int = 3) -> float:
     noise, sched = WhiteNoise(16), NoiseSchedule(100)
     ema = copy.deepcopy(model).requires_grad_(False)
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-6)
+    opt = adamw(model.parameters(), lr=1e-4, weight_decay=1e-6)  # as pusht.train
     x0, cond = torch.rand(batch, 16, 2) * 2 - 1, torch.rand(batch, 10) * 2 - 1
     for k in range(warmup + steps):
         if k == warmup:

@@ -31,6 +31,7 @@ import time
 import torch
 
 from bkediff_minimal.experiments.flops import count_flops, matmul_peak_gflops
+from bkediff_minimal.training import adamw
 
 VARIANTS = ("eager", "batch 128", "batch 512", "bf16 autocast", "compiled", "inference mode")
 
@@ -52,7 +53,7 @@ def _setup(batch: int):
 
 def _step_fn(variant: str, batch: int):
     net, x, t, cond = _setup(batch)
-    opt = torch.optim.AdamW(net.parameters(), lr=1e-3, betas=(0.95, 0.999), weight_decay=1e-6)
+    opt = adamw(net.parameters(), lr=1e-3, betas=(0.95, 0.999), weight_decay=1e-6)  # as pusht.train
     model = net
     compile_s = 0.0
     if variant == "compiled":

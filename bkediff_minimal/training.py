@@ -4,7 +4,7 @@ Every diffusion model here (the toy function models, the PushT policies, the WIP
 (the paper's Algorithm 1, substitutions I and II): draw a step t uniform over the N training steps and a noise
 draw eta ~ N(0, C) from the forward noise (`draw_steps_and_noise`), noise the clean sample to
 x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) eta (`diffusion.q_sample`), and regress the prediction of eta with the
-arm's loss (`denoising_loss`); the gradient step is `optimizer_step`. The learning rate follows
+arm's loss (`denoising_loss`); the gradient step is `optimizer_step` (with `adamw`). The learning rate follows
 `cosine_schedule`: a linear warm-up, then half a cosine to 0 (diffusers' ``get_cosine_schedule_with_warmup``).
 
 `train_denoiser` is the smallest such loop (AdamW, constant learning rate), used by the toy and resolution
@@ -68,6 +68,17 @@ def denoising_loss(predict: Predictor, x0: torch.Tensor, t: torch.Tensor, eta: t
     return loss_fn(predict(xt, t), eta)
 
 
+def adamw(params, lr: float, weight_decay: float = 1e-2, betas: tuple[float, float] = (0.9, 0.999),
+          eps: float = 1e-8) -> torch.optim.AdamW:
+    """torch's AdamW (Loshchilov & Hutter 2019, decoupled weight decay) with its multi-tensor ("foreach") update.
+
+    Why foreach: on the CPU torch otherwise loops over the parameter tensors in Python, one tensor at a time, and
+    for the small networks here that loop is a tenth of a training step. The foreach update does the same
+    arithmetic on every tensor, in the same order, in one call: the same parameters to the last bit (a test
+    checks), only faster."""
+    return torch.optim.AdamW(params, lr=lr, betas=betas, eps=eps, weight_decay=weight_decay, foreach=True)
+
+
 def optimizer_step(loss: torch.Tensor, optimizer: torch.optim.Optimizer,
                    scheduler: torch.optim.lr_scheduler.LRScheduler | None = None,
                    max_grad_norm: float | None = None) -> None:
@@ -97,7 +108,7 @@ def train_denoiser(model: torch.nn.Module, data: torch.Tensor, noise: GaussianNo
         raise ValueError(f"steps and batch_size must be integers >= 1, got {steps!r}, {batch_size!r}")
     loss_fn = loss_by_name(loss, noise, alpha)
     g = torch.Generator().manual_seed(int(seed))
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
+    opt = adamw(model.parameters(), lr=lr, weight_decay=weight_decay)
     model.train()
     history = []
     B = int(batch_size)

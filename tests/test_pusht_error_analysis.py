@@ -99,6 +99,31 @@ def test_switched_factory_runs_closed_loop(tmp_path):
     assert sw.spec.num_inference_steps == 3 and sw.spec.ddim_eta == 1.0 and sw.switch_t == 50
 
 
+def test_switch_study_scores_its_pure_arms_with_the_same_evaluator(tmp_path, monkeypatch):
+    monkeypatch.setenv("BKEDIFF_ARTIFACTS", str(tmp_path / "artifacts"))
+    wdir = tmp_path / "weights"
+    wdir.mkdir()
+    _policy(seed=1).save(wdir / "colored-cm.pt")
+    _policy(seed=2).save(wdir / "colored-mse.pt")
+    cfg = ea.SwitchStudyConfig(switch_steps=(50,), n_episodes=3, max_steps=16, n_workers=1, batch_size=3,
+                               sampler="ddim3-eta1")
+    res = ea.switch_study(cfg, wdir)
+    # each pure arm is the lockstep evaluation of that policy alone, with the study's protocol
+    from bkediff_minimal.pusht.policy import policy_factory
+
+    ecfg = PushTEvalConfig(n_episodes=3, max_steps=16, n_workers=1, batch_size=3)
+    for arm in ("colored-cm", "colored-mse"):
+        alone = evaluate(policy_factory(wdir / f"{arm}.pt", "ddim", 3, 1.0), ecfg)
+        np.testing.assert_array_equal(res["pure"][arm], alone["max_reward"])
+    # a switch step above every sampler step is the late arm alone: the same episodes as its pure run
+    rows = ea.switch_table(res, num_inference_steps=3)
+    assert [r["order"] for r in rows] == ["a->b", "b->a"]
+    for r in rows:
+        d, se = r["vs"][r["late"]]
+        assert d == pytest.approx(np.mean(r["max_reward"] - res["pure"][r["late"]]))
+        assert r["late_score"] == pytest.approx(np.mean(res["pure"][r["late"]]))
+
+
 def test_paired_difference_by_hand():
     a, b = np.array([0.9, 0.5, 1.0, 0.2]), np.array([0.8, 0.6, 0.7, 0.2])
     d = a - b
@@ -111,6 +136,8 @@ def test_paired_difference_by_hand():
 def test_switch_config_validates():
     with pytest.raises(ValueError, match="switch_steps"):
         ea.SwitchStudyConfig(switch_steps=())
+    with pytest.raises(ValueError, match=r"batch_size must lie in \[1, 10000\]"):
+        ea.SwitchStudyConfig(batch_size=0)
     assert ea.SwitchStudyConfig.for_profile("full").switch_steps[0] == 80
 
 
@@ -148,3 +175,5 @@ def test_switch_config_round_trip_and_recorded_run_loads():
     rec = ea.recorded_switch_study()  # the committed record, if any, loads with its config
     if rec is not None:
         assert rec["config"].switch_steps and all(len(r["max_reward"]) == rec["config"].n_episodes for r in rec["runs"])
+        assert sorted(rec["pure"]) == sorted((rec["config"].arm_a, rec["config"].arm_b))
+        assert all(len(v) == rec["config"].n_episodes for v in rec["pure"].values())

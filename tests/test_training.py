@@ -9,6 +9,7 @@ from bkediff_minimal.losses import cameron_martin_loss, mse_loss
 from bkediff_minimal.nets import ConditionalUnet1D
 from bkediff_minimal.noise import ColoredNoise, WhiteNoise
 from bkediff_minimal.training import (
+    adamw,
     cosine_lr,
     cosine_schedule,
     denoising_loss,
@@ -80,3 +81,34 @@ def test_train_denoiser_is_the_documented_loop():
     xt, eta = q_sample(data[idx], t, noise, sch, generator=g)
     ref.train()
     assert mse_loss(ref(xt, t, None), eta).item() == h0[0]
+
+
+def test_adamw_and_ema_are_the_per_tensor_loops_to_the_last_bit():
+    """The multi-tensor AdamW (`training.adamw`) and EMA update (`pusht.train.ema_update`) against torch's
+    per-tensor AdamW and the plain loop: the same parameters, bit for bit, after steps with a warm EMA."""
+    import copy
+
+    from bkediff_minimal.pusht.train import ema_decay, ema_update
+
+    torch.manual_seed(0)
+    net0 = ConditionalUnet1D(2, global_cond_dim=10, diffusion_step_embed_dim=16, down_dims=(16, 32))
+    runs = {}
+    for name in ("foreach", "loop"):
+        net, ema = copy.deepcopy(net0), copy.deepcopy(net0).requires_grad_(False)
+        opt = adamw(net.parameters(), lr=1e-3, weight_decay=1e-6, betas=(0.95, 0.999)) if name == "foreach" else \
+            torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=1e-6, betas=(0.95, 0.999), foreach=False)
+        g = torch.Generator().manual_seed(1)
+        for k in range(6):
+            x, c = torch.randn(8, 16, 2, generator=g), torch.randn(8, 10, generator=g)
+            t = torch.randint(0, 100, (8,), generator=g)
+            optimizer_step(mse_loss(net(x, t, c), x), opt)
+            if name == "foreach":
+                ema_update(ema, net, ema_decay(k))
+            else:
+                with torch.no_grad():
+                    for pe, pm in zip(ema.parameters(), net.parameters()):
+                        pe.mul_(ema_decay(k)).add_(pm, alpha=1.0 - ema_decay(k))
+        runs[name] = [torch.cat([p.detach().flatten() for p in m.parameters()]) for m in (net, ema)]
+    assert opt.param_groups[0]["foreach"] is False
+    for a, b in zip(runs["foreach"], runs["loop"]):
+        assert torch.equal(a, b)

@@ -39,7 +39,7 @@ from ..experiments.progress import progress
 from ..losses import cameron_martin_loss, mse_loss
 from ..nets import ConditionalUnet1D, LSTMForecaster
 from ..noise import ColoredNoise
-from ..training import cosine_lr, denoising_loss, draw_steps_and_noise, optimizer_step
+from ..training import adamw, cosine_lr, denoising_loss, draw_steps_and_noise, optimizer_step
 from .configs import ForecastConfig
 from .datasets import WindowSplits, simulate_splits
 
@@ -110,7 +110,7 @@ def _train(model, loss_fn, val_fn, train_past, train_fut, steps, batch, lr, val_
     ctx = distributed.current() if ctx is None else ctx
     rows = distributed.shard(batch, ctx.rank, ctx.world_size)
     torch.manual_seed(seed)
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-6)
+    opt = adamw(model.parameters(), lr=lr, weight_decay=1e-6)
     sched = cosine_lr(opt, steps)  # half a cosine from lr to 0 over the run, no warm-up
     ck = Checkpointer(workdir, f"{desc}_ckpt.pt") if workdir is not None else None
     start, hist = 0, {"step": [], "train": [], "val": []}

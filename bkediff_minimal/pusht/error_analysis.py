@@ -34,9 +34,8 @@ from ..experiments.recorded import status, write_provenance
 from ..kernels import matern_gram, time_grid
 from ..paths import repo_root, results_root
 from .evaluate import PushTEvalConfig, evaluate
-from .policy import DiffusionPolicy, load_policy
+from .policy import DiffusionPolicy, load_policy, policy_factory
 from .study import parse_sampler
-from .study_record import recorded_study
 from .train import PolicyTrainConfig, load_demonstrations, split_episodes, validation_draw
 from .window_dataset import PushTWindowDataset
 
@@ -168,8 +167,11 @@ class SwitchStudyConfig(ExperimentConfig):
 
     For each switch step s in `switch_steps` two policies are evaluated: `arm_a` for t >= s then `arm_b` ('a->b'),
     and the reverse ('b->a'), with the study's evaluation protocol (the same seeds, `n_episodes` episodes scored
-    over `max_steps` steps, the headline sampler). The pure arms are the recorded study's own episodes of the shipped
-    weights (the same seeds and sampler; a test checks that re-evaluating shipped weights reproduces them).
+    over `max_steps` steps, the headline sampler), and so is each arm alone: the pure arms every switched sampler
+    is paired with, from the same evaluator. The episodes of a worker run in lockstep, `batch_size` at a time
+    (`evaluate.PushTEvalConfig.batch_size`; 1: one by one): five times faster than one by one, and the same
+    episodes up to the batched network's rounding (which can part a rollout near a contact), so a switched sampler
+    and its pure arms are always scored by the same evaluator.
     """
 
     arm_a: str = "colored-cm"
@@ -179,6 +181,7 @@ class SwitchStudyConfig(ExperimentConfig):
     max_steps: int = 300
     sampler: str = "ddim10-eta1"
     n_workers: int = 2
+    batch_size: int = 25  # episodes in lockstep per worker: half of the 50 on each of the two workers
     SIZES: ClassVar[dict] = {"ci": dict(switch_steps=(10,), n_episodes=2, max_steps=24),
                              "book": {}, "full": dict(switch_steps=(80, 60, 40, 30, 20, 10)), "paper": {}}
 
@@ -187,6 +190,8 @@ class SwitchStudyConfig(ExperimentConfig):
             raise ValueError("switch_steps must name at least one step")
         if not 1 <= self.n_episodes <= 10_000:
             raise ValueError(f"n_episodes must lie in [1, 10000], got {self.n_episodes}")
+        if not 1 <= self.batch_size <= 10_000:
+            raise ValueError(f"batch_size must lie in [1, 10000], got {self.batch_size}")
 
 
 def _file_sha(path: Path) -> str:
@@ -197,7 +202,8 @@ def switch_study(cfg: SwitchStudyConfig, weights_dir: str | Path | None = None) 
     """Run (through the artifact cache, keyed also on the weight files' hashes) every switched sampler of `cfg`.
 
     Returns {'runs': [{'order': 'a->b' | 'b->a', 'early', 'late', 'switch_t', 'score', 'success_rate',
-    'max_reward' (n_episodes,)}], 'config'}. `weights_dir` defaults to the recorded study's weights.
+    'max_reward' (n_episodes,)}], 'pure': {arm: max_reward (n_episodes,)} (each arm alone), 'config'}.
+    `weights_dir` defaults to the recorded study's weights.
     """
     wdir = Path(weights_dir) if weights_dir is not None else results_root() / "pusht" / "weights"
     paths = {a: wdir / f"{a}.pt" for a in (cfg.arm_a, cfg.arm_b)}
@@ -207,15 +213,19 @@ def switch_study(cfg: SwitchStudyConfig, weights_dir: str | Path | None = None) 
     sp = parse_sampler(cfg.sampler)
     key = {"config": json.loads(cfg.to_json()), "weights": {a: _file_sha(p) for a, p in paths.items()}}
 
+    ecfg = PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps, n_workers=cfg.n_workers,
+                           batch_size=cfg.batch_size)
+
     def compute(work: Path) -> dict:
         runs, arrays = [], {}
+        for a in (cfg.arm_a, cfg.arm_b):  # the pure arms, by the same evaluator as the switched samplers
+            r = evaluate(policy_factory(paths[a], sp["sampler"], sp["num_inference_steps"], sp["ddim_eta"]), ecfg,
+                         desc=f"{a} alone")
+            arrays[f"pure/{a}/max_reward"] = np.asarray(r["max_reward"], float)
         for s in cfg.switch_steps:
             for order, (e, l) in (("a->b", (cfg.arm_a, cfg.arm_b)), ("b->a", (cfg.arm_b, cfg.arm_a))):
                 r = evaluate(switched_factory(paths[e], paths[l], s, sp["sampler"], sp["num_inference_steps"],
-                                              sp["ddim_eta"]),
-                             PushTEvalConfig(n_episodes=cfg.n_episodes, max_steps=cfg.max_steps,
-                                             n_workers=cfg.n_workers),
-                             desc=f"{e} for t >= {s}, then {l}")
+                                              sp["ddim_eta"]), ecfg, desc=f"{e} for t >= {s}, then {l}")
                 runs.append(dict(order=order, early=e, late=l, switch_t=int(s), score=float(r["mean_score"]),
                                  success_rate=float(r["success_rate"])))
                 arrays[f"{order}/{s}/max_reward"] = np.asarray(r["max_reward"], float)
@@ -224,7 +234,9 @@ def switch_study(cfg: SwitchStudyConfig, weights_dir: str | Path | None = None) 
     res = cached("pusht_switch_study", key, compute, inputs=paths.values())
     for r in res["runs"]:
         r["max_reward"] = np.asarray(res[f"{r['order']}/{r['switch_t']}/max_reward"])
-    return {"runs": res["runs"], "config": cfg, "weights": key["weights"], "wall_s": res["_meta"]["wall_s"]}
+    pure = {a: np.asarray(res[f"pure/{a}/max_reward"]) for a in (cfg.arm_a, cfg.arm_b)}
+    return {"runs": res["runs"], "pure": pure, "config": cfg, "weights": key["weights"],
+            "wall_s": res["_meta"]["wall_s"]}
 
 
 SWITCH_EXPERIMENT = "pusht_switch"
@@ -237,8 +249,9 @@ def record_switch_study(cfg: SwitchStudyConfig, profile: str = "full") -> Path:
     out = results_root() / SWITCH_EXPERIMENT
     out.mkdir(parents=True, exist_ok=True)
     runs = [dict(r, max_reward=np.asarray(r["max_reward"]).tolist()) for r in res["runs"]]
+    pure = {a: np.asarray(v).tolist() for a, v in res["pure"].items()}
     (out / "runs.json").write_text(json.dumps({"profile": profile, "config": json.loads(cfg.to_json()),
-                                               "weights": res["weights"], "runs": runs}, indent=1))
+                                               "weights": res["weights"], "runs": runs, "pure": pure}, indent=1))
     exp = recorded_experiment(SWITCH_EXPERIMENT)
     write_provenance(SWITCH_EXPERIMENT, cfg, exp.produced_by, res["wall_s"], inputs=exp.input_paths(repo_root()),
                      profile=profile, weights=res["weights"])
@@ -263,10 +276,11 @@ def recorded_switch_study() -> dict | None:
     wdir = results_root() / "pusht" / "weights"
     now = {a: _file_sha(wdir / f"{a}.pt") for a in d["weights"] if (wdir / f"{a}.pt").exists()}
     runs = [dict(r, max_reward=np.asarray(r["max_reward"], float)) for r in d["runs"]]
+    pure = {a: np.asarray(v, float) for a, v in d["pure"].items()}
     standing = status(SWITCH_EXPERIMENT)
     stale = now != d["weights"] or standing["status"] not in ("current", "verified", "verified (within 1e-5)")
-    return {"runs": runs, "config": cfg, "weights": d["weights"], "stale": stale, "standing": standing,
-            "profile": d["profile"]}
+    return {"runs": runs, "pure": pure, "config": cfg, "weights": d["weights"], "stale": stale,
+            "standing": standing, "profile": d["profile"]}
 
 
 def paired_difference(a, b) -> tuple[float, float]:
@@ -278,35 +292,21 @@ def paired_difference(a, b) -> tuple[float, float]:
     return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d)))
 
 
-def pure_rewards(arm: str, recorded: dict | None = None) -> np.ndarray:
-    """Per-episode max reward of the shipped weights of `arm` in the recorded study (the same seeds as `evaluate`)."""
-    rec = recorded_study() if recorded is None else recorded
-    if rec is None or arm not in rec["weights"]:
-        raise FileNotFoundError(f"no recorded PushT study with shipped weights for arm {arm!r}")
-    w = rec["weights"][arm]
-    unit = next(u for u in rec["units"] if u["name"] == w["unit"])
-    return np.asarray(unit["eval"][w["sampler"]]["max_reward"], float)
-
-
-def switch_table(res: dict, recorded: dict | None = None, num_inference_steps: int = 10) -> list[dict]:
-    """Rows of the switch study with the pure arms as reference: for each order and switch step, the number of
-    sampler steps given to the early denoiser ('n_early'), score, success rate, and the paired difference (mean,
-    s.e.) to each pure arm alone, 'vs' = {arm: (d, se)}; 'diff_vs_late' / 'diff_se' repeat the one to the late arm.
-    Differences are NaN when the switch study's protocol is not the recorded study's (the ci profile)."""
-    cfg = res["config"]
-    rec = recorded_study() if recorded is None else recorded
+def switch_table(res: dict, num_inference_steps: int = 10) -> list[dict]:
+    """Rows of the switch study with its pure arms (``res['pure']``, the same evaluator's episodes of each arm
+    alone) as reference: for each order and switch step, the number of sampler steps given to the early denoiser
+    ('n_early'), score, success rate, and the paired difference (mean, s.e.) to each pure arm alone,
+    'vs' = {arm: (d, se)}; 'diff_vs_late' / 'diff_se' repeat the one to the late arm; 'late_score' is the late arm's
+    score alone. Differences are NaN with fewer than two episodes."""
     steps = ddim_timesteps(NoiseSchedule(100), num_inference_steps)
-    pure = {a: pure_rewards(a, rec) for a in (cfg.arm_a, cfg.arm_b)}
-    # the recorded episodes are comparable only under the same protocol (the ci profile runs short episodes)
-    same = rec is not None and rec["score_steps"] == cfg.max_steps and rec["sampler"] == cfg.sampler
+    pure = res["pure"]
     nan = (float("nan"), float("nan"))
     rows = []
     for r in res["runs"]:
         n = len(r["max_reward"])
-        vs = {a: paired_difference(r["max_reward"], ref[:n]) if (same and n >= 2) else nan for a, ref in pure.items()}
+        vs = {a: paired_difference(r["max_reward"], ref) if n >= 2 else nan for a, ref in pure.items()}
         rows.append(dict(r, n_early=sum(t >= r["switch_t"] for t in steps), vs=vs, diff_vs_late=vs[r["late"]][0],
-                         diff_se=vs[r["late"]][1],
-                         late_score=float(pure[r["late"]][:n].mean()) if same else float("nan")))
+                         diff_se=vs[r["late"]][1], late_score=float(np.mean(pure[r["late"]]))))
     return rows
 
 

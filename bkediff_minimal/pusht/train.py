@@ -51,7 +51,7 @@ from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
 from ..kernels import matern_gram, time_grid
 from ..losses import loss_by_name, mse_loss
-from ..training import cosine_lr, draw_steps_and_noise, optimizer_step
+from ..training import adamw, cosine_lr, draw_steps_and_noise, optimizer_step
 from .dataset import load
 from .policy import DiffusionPolicy
 from .spec import PolicySpec
@@ -184,8 +184,13 @@ def ema_decay(k: int, power: float = 0.75, max_value: float = 0.9999) -> float:
 
 @torch.no_grad()
 def ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
-    for pe, pm in zip(ema.parameters(), model.parameters()):
-        pe.mul_(decay).add_(pm.detach(), alpha=1.0 - decay)
+    """ema <- decay * ema + (1 - decay) * model, parameter by parameter; buffers copied.
+
+    One multi-tensor call for all parameters instead of a Python loop over them (the same two operations per
+    tensor, so the same result to the last bit)."""
+    pe = list(ema.parameters())
+    torch._foreach_mul_(pe, decay)
+    torch._foreach_add_(pe, [p.detach() for p in model.parameters()], alpha=1.0 - decay)
     for be, bm in zip(ema.buffers(), model.buffers()):
         be.copy_(bm)
 
@@ -350,8 +355,7 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
 
     model = policy.model
     ema = copy.deepcopy(model).requires_grad_(False) if ctx.is_main else None  # the EMA lives on rank 0
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.95, 0.999), eps=1e-8,
-                            weight_decay=cfg.weight_decay)
+    opt = adamw(model.parameters(), lr=cfg.lr, betas=(0.95, 0.999), eps=1e-8, weight_decay=cfg.weight_decay)
     sched = cosine_lr(opt, cfg.steps, cfg.warmup_steps)
     gen = torch.Generator().manual_seed(cfg.seed + 1)  # steps and noise of the training batches
 
