@@ -2,17 +2,17 @@
 
     python benchmarks/pusht_live_recipe.py [--runs w32-b256-410k,w32-b64-340k] [--jobs 2] [--table]
 
-Each run trains the white-MSE policy (lr 1e-3, 100 warm-up steps, the cosine schedule and power-law EMA of
-`pusht.train`, seed 0) from scratch for a fixed number of samples at one batch size,
-on one torch thread, then scores its EMA weights on 50 episodes of Diffusion Policy's test seeds (300 steps) with
+Each run trains the white-MSE policy (lr 1e-3 and seed 0 unless it says otherwise, 100 warm-up steps, the cosine
+schedule and power-law EMA of `pusht.train`) from scratch for a fixed number of samples at one batch size, on one
+torch thread, then scores its EMA weights on 50 episodes of Diffusion Policy's test seeds (300 steps) with
 both of the study's samplers (DDIM-10 with eta 1, the headline, and eta 0), in lockstep batches as the book does.
 ``--jobs 2`` runs two at once, one per core, as the book trains its two live policies; samples per second are
 measured that way. One JSON per run under ``_artifacts/benchmarks/pusht_live_recipe/``; a finished run is not
 trained again, so the same command resumes. ``--table`` prints what is there.
 
-Runs: ``w<width>-b<batch>-<samples>``: the book net (down_dims 32-64-128) or the 0.27M-parameter one (16-32-64),
-batch 256, 128 or 64, for about six minutes of one core (the samples that buys) or 700k samples. A score on 50
-episodes has a standard error of about 0.04: compare runs, not digits.
+Runs: ``w<width>-b<batch>-<samples>[-lr<lr>][-s<seed>]``: the book net (down_dims 32-64-128) or the
+0.27M-parameter one (16-32-64), batch 256, 128 or 64, for about six minutes of one core (the samples that buys) or
+700k samples. A score on 50 episodes has a standard error of about 0.04: compare runs, not digits.
 """
 from __future__ import annotations
 
@@ -38,6 +38,14 @@ RUNS = {  # name: (net, batch size, optimizer steps); about 6 minutes of one cor
     "w16-b256-690k": (W16, 256, 2700),  # about 4 minutes
     "w32-b256-700k": (W32, 256, 2730),  # about 8 minutes
     "w32-b128-700k": (W32, 128, 5460),  # about 10 minutes
+    # the book's recipe at higher learning rates (a fourth field: lr; 1e-3 otherwise)
+    "w16-b128-830k-lr2e-3": (W16, 128, 6500, 2e-3),
+    "w16-b128-830k-lr3e-3": (W16, 128, 6500, 3e-3),
+    "w16-b128-770k-lr5e-3": (W16, 128, 6000, 5e-3),  # 6,000 steps: under six minutes side by side
+    "w16-b128-770k-lr1e-2": (W16, 128, 6000, 1e-2),
+    # a second seed (a fifth field; 0 otherwise) of the book's recipe at lr 1e-3 and at 3e-3
+    "w16-b128-830k-s1": (W16, 128, 6500, 1e-3, 1),
+    "w16-b128-830k-lr3e-3-s1": (W16, 128, 6500, 3e-3, 1),
 }
 SAMPLERS = {"ddim10-eta1": 1.0, "ddim10": 0.0}
 
@@ -58,8 +66,9 @@ def run_one(name: str) -> dict:
     from bkediff_minimal.pusht.train import PolicyTrainConfig, train_policy
 
     path = out_dir() / f"{name}.json"
-    net, batch, steps = RUNS[name]
-    cfg = PolicyTrainConfig.for_profile("book", arm="white-mse", seed=0, batch_size=batch, steps=steps, lr=1e-3,
+    net, batch, steps, *rest = RUNS[name]
+    lr, seed = (rest[0] if rest else 1e-3), (rest[1] if len(rest) > 1 else 0)
+    cfg = PolicyTrainConfig.for_profile("book", arm="white-mse", seed=seed, batch_size=batch, steps=steps, lr=lr,
                                         warmup_steps=100, **net)
     if path.exists():
         rec = json.loads(path.read_text())
@@ -81,15 +90,16 @@ def run_one(name: str) -> dict:
 
 
 def table() -> str:
-    rows = ["| run | down_dims | batch | steps | samples | train s | samples/s | EMA val MSE | score, DDIM-10 eta 1 | "
-            "success | score, DDIM-10 | success |", "|" + "---|" * 12]
+    rows = ["| run | down_dims | batch | lr | steps | samples | train s | samples/s | EMA val MSE | "
+            "score, DDIM-10 eta 1 | success | score, DDIM-10 | success |", "|" + "---|" * 13]
     for name in RUNS:
         p = out_dir() / f"{name}.json"
         if not p.exists():
             continue
         r = json.loads(p.read_text())
         a, b = r["ddim10-eta1"], r["ddim10"]
-        rows.append(f"| {name} | {'-'.join(map(str, r['down_dims']))} | {r['batch']} | {r['steps']} | "
+        rows.append(f"| {name} | {'-'.join(map(str, r['down_dims']))} | {r['batch']} | {r['config']['lr']:g} | "
+                    f"{r['steps']} | "
                     f"{r['samples']:,} | {r['train_s']:.0f} | "
                     f"{r['samples_per_s']:.0f} | {r['ema_val_mse']:.4f} | {a['score']:.3f} | {a['success']:.2f} | "
                     f"{b['score']:.3f} | {b['success']:.2f} |")

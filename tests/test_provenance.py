@@ -68,6 +68,26 @@ def test_docstring_edit_keeps_every_key_and_a_token_changes_it(tmp_path):
     assert after[3] == before[3]  # the HJ filter does not depend on kernels
 
 
+def test_one_tree_keeps_its_hashes_until_a_file_changes(tmp_path):
+    """A `SourceTree` keeps what it parsed per file (the chapters fingerprint the same modules many times), keyed
+    on the file's modification time and size: an edit, a new import or a new data file name are seen at once."""
+    tree_dir = _copy_checkout(tmp_path)
+    tree = SourceTree(tree_dir)
+    roots = ["bkediff_minimal.toy"]
+    before = tree.fingerprint(roots)
+    assert tree.fingerprint(roots) == before == SourceTree(tree_dir).fingerprint(roots)
+    k = tree_dir / "bkediff_minimal" / "kernels.py"
+    _edit(k, "math.sqrt(3.0) * r", "math.sqrt(3.0000001) * r")
+    edited = tree.fingerprint(roots)
+    assert edited["modules"]["bkediff_minimal.kernels"] != before["modules"]["bkediff_minimal.kernels"]
+    assert edited == SourceTree(tree_dir).fingerprint(roots)
+    k.write_text(k.read_text() + "\nfrom .hj import solver  # noqa\nDATA = 'pusht_expert_demos.npz'\n")
+    grown = tree.fingerprint(roots)
+    assert "bkediff_minimal.hj.solver" in grown["modules"]
+    assert any(d.endswith("pusht_expert_demos.npz") for d in grown["data"])
+    assert grown == SourceTree(tree_dir).fingerprint(roots)
+
+
 def test_changed_dataset_byte_changes_the_pusht_keys(tmp_path):
     tree_dir = _copy_checkout(tmp_path)
     roots = ["bkediff_minimal.pusht.train"]

@@ -15,7 +15,9 @@ built here, so that no module list is kept by hand anywhere:
   package that a computation reads (recorded weights) are passed explicitly as ``inputs`` by the caller.
 
 `SourceTree` works on any checkout (``SourceTree(path)``), which is how a recorded run's fingerprint is computed at
-the commit that produced it.
+the commit that produced it. A tree keeps what it read from each file (syntax tree, meaning hash, imports, string
+constants) until the file's modification time or size changes, so the second and later fingerprints in a process
+cost milliseconds instead of parsing the closure again.
 """
 from __future__ import annotations
 
@@ -90,11 +92,15 @@ class SourceTree:
         return f is not None and f.name == "__init__.py"
 
     def _read(self, path: Path) -> tuple[str, ast.Module]:
+        return self._of_file("src", path, lambda text: (text, ast.parse(text, filename=str(path))))
+
+    def _of_file(self, kind: str, path: Path, compute, *extra):
+        """`compute(text)` for the file at `path`, kept per process until the file changes (its modification time
+        or size): a chapter or test fingerprints the same modules many times, and parsing them is most of it."""
         st = path.stat()
-        key = ("src", str(path), st.st_mtime_ns, st.st_size)
+        key = (kind, str(path), st.st_mtime_ns, st.st_size, *extra)
         if key not in self._cache:
-            text = path.read_text()
-            self._cache[key] = (text, ast.parse(text, filename=str(path)))
+            self._cache[key] = compute(path.read_text() if kind == "src" else self._read(path)[0])
         return self._cache[key]
 
     # ------------------------------------------------------------------ imports
@@ -116,6 +122,9 @@ class SourceTree:
         """Project modules imported anywhere in module `name` (or in the script at `path`), parents included."""
         path = path or self.module_file(name)
         importer = name or "__main__"
+        return set(self._of_file("imports", path, lambda _: self._direct_imports(path, importer), importer))
+
+    def _direct_imports(self, path: Path, importer: str) -> frozenset[str]:
         is_pkg = path.name == "__init__.py"
         _, tree = self._read(path)
         found: set[str] = set()
@@ -133,7 +142,7 @@ class SourceTree:
                     if self.module_file(m) is not None:
                         found.add(m)
         found.discard(importer)
-        return found
+        return frozenset(found)
 
     def closure(self, roots: Iterable[str | Path]) -> list[str]:
         """Sorted project modules in the import closure of `roots` (module names or script paths)."""
@@ -154,8 +163,7 @@ class SourceTree:
 
     # ------------------------------------------------------------------ hashes
     def module_hash(self, name: str) -> str:
-        text, _ = self._read(self.module_file(name))
-        return source_meaning_hash(text)
+        return self._of_file("meaning", self.module_file(name), source_meaning_hash)
 
     def data_files(self, modules: Iterable[str]) -> list[Path]:
         """Package data files (not Python) named by a string constant in one of `modules`."""
@@ -165,11 +173,15 @@ class SourceTree:
                 by_name.setdefault(p.name, []).append(p)
         out: set[Path] = set()
         for m in modules:
-            _, tree = self._read(self.module_file(m))
-            for node in ast.walk(tree):
-                if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value in by_name:
-                    out.update(by_name[node.value])
+            for name in self._of_file("strings", self.module_file(m), lambda _, m=m: self.string_constants(m)):
+                out.update(by_name.get(name, ()))
         return sorted(out)
+
+    def string_constants(self, module: str) -> frozenset[str]:
+        """The string constants of `module`'s source (candidate names of data files)."""
+        _, tree = self._read(self.module_file(module))
+        return frozenset(node.value for node in ast.walk(tree)
+                         if isinstance(node, ast.Constant) and isinstance(node.value, str))
 
     def fingerprint(self, roots: Iterable[str | Path], inputs: Iterable[str | os.PathLike] = ()) -> dict:
         """Per-module meaning hashes of the closure of `roots`, content hashes of its data files and `inputs`,
