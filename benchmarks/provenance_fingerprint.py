@@ -10,14 +10,12 @@ time, the median of the others, and the hashes, which must not depend on the cal
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from earlier_commit import ROOT, checkout, run_json  # noqa: E402
+
 ROOTS = ["bkediff_minimal.pusht.study_report", "bkediff_minimal.pusht.error_analysis"]
 
 CALLS = r"""
@@ -36,12 +34,7 @@ print(json.dumps({"first_s": walls[0], "later_s": statistics.median(walls[1:]), 
 
 
 def run(tree: Path, calls: int) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree))
-    out = subprocess.run([sys.executable, "-c", CALLS, ",".join(ROOTS), str(calls)], env=env, capture_output=True,
-                         text=True, cwd=tree)
-    if out.returncode:
-        raise SystemExit(f"fingerprinting at {tree} failed:\n{out.stderr[-2000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_json(tree, CALLS, ",".join(ROOTS), calls)
 
 
 def main(argv=None) -> int:
@@ -52,16 +45,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if not 2 <= a.calls <= 1000:
         p.error(f"--calls must lie in [2, 1000], got {a.calls}")
-    with tempfile.TemporaryDirectory(prefix="bench_before_") as tmp:
-        wt = Path(tmp) / "before"
-        r = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), a.before],
-                           capture_output=True, text=True)
-        if r.returncode:
-            p.error(f"--before {a.before!r} is not a commit of this repository ({r.stderr.strip()})")
-        try:
-            before = run(wt, a.calls)
-        finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
+    with checkout(a.before) as wt:
+        before = run(wt, a.calls)
     this = run(ROOT, a.calls)
     print(f"{a.calls} fingerprints of the closure of {', '.join(ROOTS)} ({this['modules']} modules), one process each")
     print(f"{'tree':<20} {'first call s':>13} {'later calls s (median)':>23}  hashes")

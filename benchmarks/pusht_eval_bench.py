@@ -11,14 +11,12 @@ one-by-one ones up to floating-point rounding of the batched network).
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from earlier_commit import ROOT, checkout, run_json  # noqa: E402
+
 WEIGHTS = ROOT / "results" / "pusht" / "weights" / "white-mse.pt"
 
 RUN = r"""
@@ -37,10 +35,7 @@ print(json.dumps({"wall_s": time.perf_counter() - t0, "score": r["mean_score"]})
 
 
 def run(tree: Path, n: int, workers: int, batch: int) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree), BKEDIFF_PROGRESS="0", OMP_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", RUN, str(WEIGHTS), str(n), str(workers), str(batch)], env=env,
-                         capture_output=True, text=True, check=True, cwd=tree)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_json(tree, RUN, WEIGHTS, n, workers, batch)
 
 
 def main(argv=None) -> int:
@@ -49,16 +44,10 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--workers", type=int, default=2)
     a = p.parse_args(argv)
-    with tempfile.TemporaryDirectory(prefix="bench_before_") as tmp:
-        wt = Path(tmp) / "before"
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), a.before], check=True,
-                       capture_output=True)
-        try:
-            rows = {"before (one by one)": run(wt, a.episodes, a.workers, 1),
-                    "now (one by one)": run(ROOT, a.episodes, a.workers, 1),
-                    "now (lockstep batches)": run(ROOT, a.episodes, a.workers, -(-a.episodes // a.workers))}
-        finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
+    with checkout(a.before) as wt:
+        rows = {"before (one by one)": run(wt, a.episodes, a.workers, 1),
+                "now (one by one)": run(ROOT, a.episodes, a.workers, 1),
+                "now (lockstep batches)": run(ROOT, a.episodes, a.workers, -(-a.episodes // a.workers))}
     base = rows["before (one by one)"]["wall_s"]
     print(f"{a.episodes} episodes x 300 steps, DDIM-10 eta 1, {a.workers} workers, 1 torch thread each")
     print(f"{'evaluator':<24} {'s':>7} {'episodes/s':>11} {'speed-up':>9} {'score':>7}")

@@ -21,15 +21,12 @@ fewer sampler steps) or faster convolution kernels.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pusht_eval_bench import ROOT, WEIGHTS, run  # noqa: E402  (the earlier commit's one-by-one evaluation)
+from earlier_commit import ROOT, checkout, run_json  # noqa: E402
+from pusht_eval_bench import WEIGHTS, run  # noqa: E402  (the earlier commit's one-by-one evaluation)
 
 SHARE = r"""
 import json, sys, time, torch
@@ -67,13 +64,6 @@ print(json.dumps({"wall_s": wall, "conv_s_profiled": conv,
                   "score": float(sum(r["max_reward"] for r in ref) / n)}))
 """
 
-def _py(code: str, tree: Path, *args) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree), BKEDIFF_PROGRESS="0", OMP_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", code, *map(str, args)], env=env, capture_output=True, text=True,
-                         check=True, cwd=tree)
-    return json.loads(out.stdout.strip().splitlines()[-1])
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--before", default="5587fcd", help="the commit before batched evaluation (default 5587fcd)")
@@ -86,15 +76,9 @@ def main(argv=None) -> int:
     if not 1 <= a.workers <= a.episodes:
         p.error(f"--workers must lie in [1, --episodes={a.episodes}], got {a.workers}")
     share = -(-a.episodes // a.workers)
-    with tempfile.TemporaryDirectory(prefix="bench_before_") as tmp:
-        wt = Path(tmp) / "before"
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), a.before], check=True,
-                       capture_output=True)
-        try:
-            runs = [run(wt, a.episodes, a.workers, 1)["wall_s"] for _ in range(a.repeats)]
-        finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
-    s = _py(SHARE, ROOT, WEIGHTS, share, a.repeats)
+    with checkout(a.before) as wt:
+        runs = [run(wt, a.episodes, a.workers, 1)["wall_s"] for _ in range(a.repeats)]
+    s = run_json(ROOT, SHARE, WEIGHTS, share, a.repeats)
     # The convolutions' self time under the profiler: each call takes ~100 us, the profiler's own cost ~1 us a call.
     policy_s = s["wall_timed_s"] - s["env_s"]
     conv_s = min(s["conv_s_profiled"], policy_s)

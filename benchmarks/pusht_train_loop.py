@@ -13,15 +13,13 @@ Timings depend on what else runs on the machine; the two trees run alternately s
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from earlier_commit import ROOT, checkout, run_json  # noqa: E402
 
 TRAIN = r"""
 import hashlib, json, sys, tempfile, time, torch
@@ -40,12 +38,7 @@ print(json.dumps({"wall_s": wall, "samples_per_s": cfg.steps * cfg.batch_size / 
 
 
 def run(tree: Path, size: str, steps: int) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree), BKEDIFF_PROGRESS="0", OMP_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", TRAIN, size, str(steps)], env=env, capture_output=True, text=True,
-                         cwd=tree)
-    if out.returncode:
-        raise SystemExit(f"training at {tree} failed:\n{out.stderr[-2000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_json(tree, TRAIN, size, steps)
 
 
 def main(argv=None) -> int:
@@ -63,18 +56,10 @@ def main(argv=None) -> int:
     if a.size not in ("ci", "book", "full"):
         p.error(f"--size must be one of ci, book, full, got {a.size!r}")
     res: dict[str, list[dict]] = {"before": [], "this": []}
-    with tempfile.TemporaryDirectory(prefix="bench_before_") as tmp:
-        wt = Path(tmp) / "before"
-        r = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), a.before],
-                           capture_output=True, text=True)
-        if r.returncode:
-            p.error(f"--before {a.before!r} is not a commit of this repository ({r.stderr.strip()})")
-        try:
-            for _ in range(a.repeats):
-                res["before"].append(run(wt, a.size, a.steps))
-                res["this"].append(run(ROOT, a.size, a.steps))
-        finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
+    with checkout(a.before) as wt:
+        for _ in range(a.repeats):
+            res["before"].append(run(wt, a.size, a.steps))
+            res["this"].append(run(ROOT, a.size, a.steps))
     med = {k: statistics.median(x["samples_per_s"] for x in v) for k, v in res.items()}
     print(f"white-MSE, {a.size} recipe, {a.steps} steps, one torch thread, load average {os.getloadavg()[0]:.2f}")
     print(f"{'tree':<22} {'samples/s (median)':>19} {'runs':>28}  EMA weights")
