@@ -16,10 +16,14 @@ export OPENBLAS_NUM_THREADS ?= 1
 
 .PHONY: book test unit notebooks strict-book benchmarks clean
 
+# pip compiles every installed module to bytecode on one core (about 30 of the 80 s of a fresh install on 2 cores);
+# compileall does the same work on every core (about 20 s). A few of torch's test files use Python 3.12 syntax and
+# do not compile, under pip or here, so compileall's exit status is ignored: a module without bytecode still imports.
 $(STAMP): requirements.txt pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-compile -r requirements.txt
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	-@$(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null 2>&1
 	@touch $(STAMP)
 
 # The chapters execute first, JOBS at a time, into the execution cache _build/.jupyter_cache/$(PROFILE)

@@ -46,6 +46,9 @@ RUNS = {  # name: (net, batch size, optimizer steps); about 6 minutes of one cor
     # a second seed (a fifth field; 0 otherwise) of the book's recipe at lr 1e-3 and at 3e-3
     "w16-b128-830k-s1": (W16, 128, 6500, 1e-3, 1),
     "w16-b128-830k-lr3e-3-s1": (W16, 128, 6500, 3e-3, 1),
+    # 500 steps fewer: the live run at 6,000 steps, both seeds
+    "w16-b128-770k": (W16, 128, 6000),
+    "w16-b128-770k-s1": (W16, 128, 6000, 1e-3, 1),
 }
 SAMPLERS = {"ddim10-eta1": 1.0, "ddim10": 0.0}
 

@@ -191,23 +191,28 @@ def detection_metrics(scores: np.ndarray, truth: np.ndarray, flag_ratio: float =
             "separation": float((at_b.mean() - at_o.mean()) / (at_o.std() + 1e-12))}
 
 
-def _study(dcfg: DetectorConfig, fcfg: ForecastConfig, diff, lstm, mean, std, positions, n_runs, normalization,
+def _study(dcfg: DetectorConfig, fcfg: ForecastConfig, diff, lstm, mean, std, positions, n_runs, normalizations,
            seed0, desc) -> dict:
-    out = {d: [] for d in DETECTORS}
-    truth, pos, lat = [], [], []
+    """Every detector on `n_runs` simulated runs per bottleneck position, under each of `normalizations`
+    ('train' / 'run'): {normalization: {'scores', 'truth', 'position', 'latency_s'}}. The runs of a position are
+    simulated once and scored under every normalization (the same runs, so the two are compared run by run)."""
+    out = {nm: {d: [] for d in DETECTORS} for nm in normalizations}
+    lat = {nm: [] for nm in normalizations}
+    truth, pos = [], []
     for b in positions:
         line = LineConfig(warmup_steps=dcfg.warmup_steps, bottleneck_index=int(b))
         lp = throughput_lp(line.service_rates(), line.arrival_rate)
         runs = [simulate_line(line, dcfg.run_steps, seed0 + 1000 * int(b) + r).queues
                 for r in progress(range(n_runs), desc=f"{desc} S{int(b) + 1}")]
-        sc = score_runs(runs, diff, lstm, mean, std, fcfg, dcfg, normalization, seed0 + int(b))
-        for d in DETECTORS:
-            out[d].append(sc[d])
+        for nm in normalizations:
+            sc = score_runs(runs, diff, lstm, mean, std, fcfg, dcfg, nm, seed0 + int(b))
+            for d in DETECTORS:
+                out[nm][d].append(sc[d])
+            lat[nm].append(sc["residual_s_per_run"])
         truth += [lp.bottleneck] * n_runs
         pos += [int(b)] * n_runs
-        lat.append(sc["residual_s_per_run"])
-    return {"scores": {d: np.concatenate(v) for d, v in out.items()}, "truth": np.array(truth),
-            "position": np.array(pos), "latency_s": np.array(lat)}
+    return {nm: {"scores": {d: np.concatenate(v) for d, v in out[nm].items()}, "truth": np.array(truth),
+                 "position": np.array(pos), "latency_s": np.array(lat[nm])} for nm in normalizations}
 
 
 def run_detector_study(dcfg: DetectorConfig, fcfg: ForecastConfig, refresh: bool = False) -> dict:
@@ -222,8 +227,8 @@ def run_detector_study(dcfg: DetectorConfig, fcfg: ForecastConfig, refresh: bool
         splits, _ = make_splits(fcfg)
         mean, std = splits.mean, splits.std
         base_line = LineConfig(warmup_steps=dcfg.warmup_steps)
-        main = _study(dcfg, fcfg, diff, lstm, mean, std, [base_line.bottleneck_index], dcfg.n_runs, "train",
-                      dcfg.seed, "paper line")
+        main = _study(dcfg, fcfg, diff, lstm, mean, std, [base_line.bottleneck_index], dcfg.n_runs, ("train",),
+                      dcfg.seed, "paper line")["train"]
         result = {"main_truth": main["truth"], "main_latency_s": main["latency_s"]}
         for d in DETECTORS:
             result[f"main_{d}"] = main["scores"][d]
@@ -245,9 +250,9 @@ def run_detector_study(dcfg: DetectorConfig, fcfg: ForecastConfig, refresh: bool
         result["latency_one_window_s"] = float(np.median(lat1))
         result["latency_one_window_exact_s"] = time.perf_counter() - t0
         pos_metrics = {}
-        for norm in ("train", "run"):
-            st = _study(dcfg, fcfg, diff, lstm, mean, std, range(base_line.n_stations), dcfg.position_runs, norm,
-                        dcfg.seed + 500_000, f"positions ({norm})")
+        studies = _study(dcfg, fcfg, diff, lstm, mean, std, range(base_line.n_stations), dcfg.position_runs,
+                         ("train", "run"), dcfg.seed + 500_000, "positions")
+        for norm, st in studies.items():
             result[f"pos_{norm}_truth"] = st["truth"]
             result[f"pos_{norm}_position"] = st["position"]
             for d in DETECTORS:
