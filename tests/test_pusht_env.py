@@ -155,6 +155,11 @@ def test_gif_and_rollout_grid(tmp_path):
     path = save_gif(episode_frames(states, actions, size=64), tmp_path / "ep.gif")
     with Image.open(path) as im:
         assert im.n_frames == 6 and im.size == (64, 64)
+    # written beside the path and renamed onto it: a second write replaces the file whole, nothing left behind
+    save_gif(episode_frames(states[:3], actions[:3], size=64), path)
+    with Image.open(path) as im:
+        assert im.n_frames == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ep.gif"]
     fig = rollout_grid(states, actions, rows=3, cols=4, size=48)
     assert len(fig.axes) == 12
     with pytest.raises(ValueError, match="frames"):

@@ -6,6 +6,7 @@ Colours follow the reference: goal LightGreen, block LightSlateGray, agent Royal
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Sequence
 
@@ -62,13 +63,22 @@ def render_observation(state: Sequence[float], size: int = 96) -> np.ndarray:
 
 
 def save_gif(frames: Sequence[np.ndarray], path, fps: int = 10) -> Path:
-    """Write `frames` (each (H, W, 3) uint8) as a looping animated GIF."""
+    """Write `frames` (each (H, W, 3) uint8) as a looping animated GIF.
+
+    The file is written beside `path` and renamed onto it, so a reader never sees a half-written GIF (the notebook
+    tests and the strict build run the same chapter side by side and write the same artifact)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     imgs = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
     if not imgs:
         raise ValueError("frames must hold at least one frame")
-    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0, optimize=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0,
+                     optimize=True)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 
