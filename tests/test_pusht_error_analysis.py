@@ -105,7 +105,7 @@ def test_switch_study_scores_its_pure_arms_with_the_same_evaluator(tmp_path, mon
     wdir.mkdir()
     _policy(seed=1).save(wdir / "colored-cm.pt")
     _policy(seed=2).save(wdir / "colored-mse.pt")
-    cfg = ea.SwitchStudyConfig(switch_steps=(50,), n_episodes=3, max_steps=16, n_workers=1, batch_size=3,
+    cfg = ea.SwitchStudyConfig(switch_steps=(50, 100), n_episodes=3, max_steps=16, n_workers=1, batch_size=3,
                                sampler="ddim3-eta1")
     res = ea.switch_study(cfg, wdir)
     # each pure arm is the lockstep evaluation of that policy alone, with the study's protocol
@@ -115,13 +115,17 @@ def test_switch_study_scores_its_pure_arms_with_the_same_evaluator(tmp_path, mon
     for arm in ("colored-cm", "colored-mse"):
         alone = evaluate(policy_factory(wdir / f"{arm}.pt", "ddim", 3, 1.0), ecfg)
         np.testing.assert_array_equal(res["pure"][arm], alone["max_reward"])
-    # a switch step above every sampler step is the late arm alone: the same episodes as its pure run
     rows = ea.switch_table(res, num_inference_steps=3)
-    assert [r["order"] for r in rows] == ["a->b", "b->a"]
+    assert [(r["order"], r["switch_t"]) for r in rows] == [("a->b", 50), ("b->a", 50), ("a->b", 100), ("b->a", 100)]
     for r in rows:
         d, se = r["vs"][r["late"]]
         assert d == pytest.approx(np.mean(r["max_reward"] - res["pure"][r["late"]]))
         assert r["late_score"] == pytest.approx(np.mean(res["pure"][r["late"]]))
+    # switch step 100 is above every sampler step: the late arm alone, so the same episodes as its pure run
+    for r in rows[2:]:
+        assert r["n_early"] == 0
+        np.testing.assert_array_equal(r["max_reward"], res["pure"][r["late"]])
+        assert r["vs"][r["late"]] == (0.0, 0.0)
 
 
 def test_paired_difference_by_hand():
