@@ -1,6 +1,7 @@
-"""Denoising and forecasting networks: Diffusion Policy's ConditionalUnet1D and an LSTM baseline."""
+"""Denoising and forecasting networks: Diffusion Policy's ConditionalUnet1D, an LSTM baseline, and frozen inference copies."""
 from .conditional_unet1d import ConditionalResidualBlock1D, ConditionalUnet1D, SinusoidalPosEmb, count_parameters
+from .frozen import FrozenInference
 from .lstm import LSTMForecaster
 
 __all__ = ["ConditionalUnet1D", "ConditionalResidualBlock1D", "SinusoidalPosEmb", "count_parameters",
-           "LSTMForecaster"]
+           "LSTMForecaster", "FrozenInference"]

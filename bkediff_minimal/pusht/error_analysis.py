@@ -131,17 +131,23 @@ class SwitchedPolicy(DiffusionPolicy):
         # the sampler reads only the normalizers and the noise of this wrapper; the denoisers are early's and late's
         self.obs_normalizer.load_state_dict(late.obs_normalizer.state_dict())
         self.action_normalizer.load_state_dict(late.action_normalizer.state_dict())
-        self.model = None
+        self.model = self._frozen_model = None
         self.early, self.late, self.switch_t = early.eval(), late.eval(), int(switch_t)
 
-    def eps(self, x: torch.Tensor, t: torch.Tensor, obs_norm: torch.Tensor) -> torch.Tensor:
+    def _switched(self, early_eps, late_eps, x: torch.Tensor, t: torch.Tensor, obs_norm: torch.Tensor):
         hi = t >= self.switch_t
         if bool(hi.all()):
-            return self.early.eps(x, t, obs_norm)
-        out = self.late.eps(x, t, obs_norm)
+            return early_eps(x, t, obs_norm)
+        out = late_eps(x, t, obs_norm)
         if bool(hi.any()):
-            out[hi] = self.early.eps(x[hi], t[hi], obs_norm[hi])
+            out[hi] = early_eps(x[hi], t[hi], obs_norm[hi])
         return out
+
+    def eps(self, x: torch.Tensor, t: torch.Tensor, obs_norm: torch.Tensor) -> torch.Tensor:
+        return self._switched(self.early.eps, self.late.eps, x, t, obs_norm)
+
+    def sampling_eps(self, x: torch.Tensor, t: torch.Tensor, obs_norm: torch.Tensor) -> torch.Tensor:
+        return self._switched(self.early.sampling_eps, self.late.sampling_eps, x, t, obs_norm)
 
     def extra_repr(self) -> str:
         return f"switch_t={self.switch_t} (early for t >= switch_t)"
