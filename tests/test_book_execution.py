@@ -165,6 +165,52 @@ def test_schedule_gives_chapter_11_both_slots_and_runs_its_reader_after_it(tmp_p
     assert all(e == {"cached": True} for e in again["chapters"].values())
 
 
+def _fake_run_releasing(stem, profile, env, timeout):
+    """Chapter 11 gives a slot back 0.3 s in (as its live study does when training ends), then runs 1.2 s more."""
+    if stem != "11_pusht_training":
+        return _fake_run(stem, profile, env, timeout)
+    import time
+
+    import nbformat
+
+    from bkediff_minimal.experiments.chapter import CORES_ENV, chapter_path, cores_in_use
+
+    t0 = time.time()
+    time.sleep(0.3)
+    os.environ[CORES_ENV] = env[CORES_ENV]  # as the chapter's kernel inherits it
+    cores_in_use(1)
+    time.sleep(1.2)
+    with open(os.environ["FAKE_RUN_LOG"], "a") as f:
+        f.write(f"{stem} {t0} {time.time()} {t0 + 0.3}\n")
+    return {"chapter": stem, "seconds": 1.5, "notebook": nbformat.writes(ex.read_as_mystnb(chapter_path(stem)))}
+
+
+def test_a_chapter_that_gives_a_slot_back_has_the_next_chapter_start_beside_it(tmp_path, monkeypatch):
+    monkeypatch.setattr(ex, "_run_one", _fake_run_releasing)
+    monkeypatch.setenv("FAKE_RUN_LOG", str(tmp_path / "log"))
+    chapters = ["00_intro", "01_gaussian_measures", "12_pusht_residual", "11_pusht_training"]
+    res = ex.execute_book("ci", jobs=2, cache_dir=tmp_path / "c", chapters=chapters, log=lambda m: None)
+    assert res["ok"]
+    spans = {ln.split()[0]: tuple(map(float, ln.split()[1:])) for ln in (tmp_path / "log").read_text().splitlines()}
+    a11, b11, released = spans["11_pusht_training"]
+    beside = [s for s in ("00_intro", "01_gaussian_measures") if released <= spans[s][0] < b11]
+    assert beside, "no chapter started beside chapter 11 after it gave a slot back"
+    for s in ("00_intro", "01_gaussian_measures"):
+        assert spans[s][0] >= released, f"{s} started while chapter 11 held both slots"
+    assert spans["12_pusht_residual"][0] >= b11  # the reader still waits for the whole chapter
+
+
+def test_cores_in_use_writes_the_schedulers_file_and_nothing_without_one(tmp_path, monkeypatch):
+    from bkediff_minimal.experiments.chapter import CORES_ENV, cores_in_use
+
+    monkeypatch.delenv(CORES_ENV, raising=False)
+    cores_in_use(1)  # a chapter run by hand: nothing to tell
+    assert not list(tmp_path.iterdir())
+    monkeypatch.setenv(CORES_ENV, str(tmp_path / "ch.cores"))
+    cores_in_use(0)
+    assert (tmp_path / "ch.cores").read_text() == "1" and len(list(tmp_path.iterdir())) == 1
+
+
 def _fake_fail(stem, profile, env, timeout):
     if stem == "01_gaussian_measures":
         return {"chapter": stem, "seconds": 0.1, "error": "CellExecutionError: ValueError: broken on purpose"}

@@ -243,6 +243,26 @@ def execute_chapter(chapter: str, profile: str, *, artifacts: str | os.PathLike 
     return {"seconds": seconds, "cpu_seconds": cpu["seconds"], "notebook": nb}
 
 
+CORES_ENV = "BKEDIFF_CORES_FILE"
+
+
+def cores_in_use(n: int) -> None:
+    """Tell the book's scheduler (`web.execution.execute_book`) that this chapter now keeps `n` cores busy.
+
+    A chapter that runs several processes (chapter 11 trains its two live policies side by side) takes that many
+    slots when it starts (`web.execution.SLOTS`); when its parallel part ends it calls ``cores_in_use(1)``, and
+    the scheduler starts the next chapter beside it instead of leaving a core idle for the rest of it. The
+    scheduler names the file to write in ``BKEDIFF_CORES_FILE``; elsewhere (a chapter run by hand, a test) this
+    does nothing.
+    """
+    path = os.environ.get(CORES_ENV)
+    if not path:
+        return
+    tmp = f"{path}.{os.getpid()}.tmp"
+    Path(tmp).write_text(str(max(1, int(n))))
+    os.replace(tmp, path)  # the scheduler never reads a half-written number
+
+
 def _kernel_cpu_seconds(client) -> float | None:
     """CPU time of the kernel process and its worker processes so far (None where it cannot be read)."""
     try:

@@ -5,6 +5,7 @@ import multiprocessing as mp
 
 import torch
 
+from ..experiments.chapter import cores_in_use
 from .study import PushTStudyConfig, parse_unit, run_unit_cached, unit_name
 
 
@@ -23,7 +24,12 @@ def live_study(cfg: PushTStudyConfig, show_progress: bool = False, jobs: int = 1
     if jobs > 1 and len(todo) > 1:
         ctx = mp.get_context("spawn")  # a fresh interpreter per unit: no inherited torch thread pool
         with ctx.Pool(min(jobs, len(todo))) as pool:
-            pool.map(_live_unit, [(cfg, a, s) for a, s in todo])
+            left = len(todo)
+            for _ in pool.imap_unordered(_live_unit, [(cfg, a, s) for a, s in todo]):
+                left -= 1
+                if left < jobs:  # a core has nothing left to train: the book's scheduler may use it
+                    cores_in_use(max(1, left))
+    cores_in_use(1)  # what follows runs in this process (evaluations spread over workers of their own)
     units = []
     for unit in cfg.plan:
         arm, seed = parse_unit(unit)

@@ -6,7 +6,9 @@ Jupyter Book executing every chapter itself, one after the other:
 
 * **Both cores.** Chapters run `jobs` at a time, each in its own kernel (`experiments.chapter.execute_chapter`,
   one torch thread each); a chapter that takes both slots first, then the longest (times from
-  ``results/chapter_times.json``), and a chapter that reads what others record (`READS`) starts after them.
+  ``results/chapter_times.json``), and a chapter that reads what others record (`READS`) starts after them. A
+  chapter holding both slots gives one back when its parallel part ends (`experiments.chapter.cores_in_use`), so
+  the next chapter starts beside the rest of it.
 * **Nothing twice.** An executed chapter is stored in the Jupyter cache that MyST-NB reads (jupyter-cache, keyed on
   the code cells' source) together with this module's *execution key*: the chapter's text, the profile, the import
   closure of the library modules its code cells import (hashed by meaning, `experiments.provenance`), the recorded
@@ -22,13 +24,16 @@ import functools
 import hashlib
 import json
 import os
+import shutil
 import sys
+import tempfile
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any, Callable
 
 from ..errors import UserError, check_int, check_output_path
+from ..experiments.chapter import CORES_ENV
 from ..paths import repo_root, results_root
 
 CACHE_ENV = "BKEDIFF_BOOK_CACHE"
@@ -40,8 +45,9 @@ READS = {
     "12_pusht_residual": ("11_pusht_training",),  # its residuals are of chapter 11's live policies
 }
 # Chapters that run several processes themselves take that many of the `jobs` slots: chapter 11 trains its two
-# live policies side by side, one core each, so nothing else runs beside it (a third process would slow the
-# chapter that the residual chapter waits for).
+# live policies side by side, one core each, so nothing else runs beside them (a third process would slow the
+# training, whose samples per second the chapter reports); when they are done it says so
+# (`experiments.chapter.cores_in_use`) and the next chapter starts beside the rest of it.
 SLOTS = {"11_pusht_training": 2}
 LAST = "90_report"  # renders every chapter's claim records: after all of them
 # results/ parts a chapter does not read as input: the claim records the chapters themselves write while they run
@@ -312,8 +318,18 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
         env["OMP_NUM_THREADS"] = os.environ.get("OMP_NUM_THREADS", "1")
     pending, running, done = list(todo), {}, set(every) - set(todo)
 
+    cores_dir = Path(tempfile.mkdtemp(prefix="bkediff_cores_"))
+
     def slots(stem: str) -> int:
-        return min(SLOTS.get(stem, 1), jobs)
+        """The slots a running chapter holds: `SLOTS`' number until the chapter says it uses fewer cores
+        (`experiments.chapter.cores_in_use` writes its file)."""
+        n = min(SLOTS.get(stem, 1), jobs)
+        if n > 1:
+            try:
+                n = min(n, max(1, int((cores_dir / f"{stem}.cores").read_text())))
+            except (OSError, ValueError):  # not written (yet): the chapter keeps its slots
+                pass
+        return n
 
     def ready(stem: str) -> bool:
         deps = set(every) - {LAST} if stem == LAST else set(READS.get(stem, ()))
@@ -327,8 +343,11 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
                 if nxt == LAST:  # its key covers the records the chapters just wrote
                     keys[nxt] = execution_key(nxt, profile)["key"]
                 log(f"  {nxt} ..." + (f" (last measured: {expected[nxt]:.0f} s)" if nxt in expected else ""))
-                running[pool.submit(_run_one, nxt, profile, env, timeout)] = nxt
-            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                chapter_env = {**env, CORES_ENV: str(cores_dir / f"{nxt}.cores")}
+                running[pool.submit(_run_one, nxt, profile, chapter_env, timeout)] = nxt
+            # a chapter holding several slots may give some back before it ends: look again every second
+            poll = 1.0 if any(SLOTS.get(s, 1) > 1 for s in running.values()) else None
+            finished, _ = wait(running, timeout=poll, return_when=FIRST_COMPLETED)
             for fut in finished:
                 stem = running.pop(fut)
                 res = fut.result()
@@ -343,6 +362,7 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
                 _store(cache, chapter_path(stem), nbformat.reads(res["notebook"], as_version=4), keys[stem],
                        res["seconds"])
                 log(f"  {stem}: {res['seconds']:.0f} s")
+    shutil.rmtree(cores_dir, ignore_errors=True)
     out["wall_s"] = round(time.perf_counter() - t_start, 1)
     return out
 
