@@ -59,7 +59,8 @@ class PushTStudyConfig(ExperimentConfig):
     """Which arms and seeds, how each is trained (`train_profile` of `PolicyTrainConfig`) and evaluated.
 
     ``full`` is the recorded study (3 seeds of white-MSE and colored-CM, the others 1 seed, 2.4M samples each);
-    ``book`` the live run of the book (white-MSE and colored-CM, 1 seed, a few minutes each); ``ci`` code paths
+    ``book`` the live run of the book (white-MSE and colored-CM, 1 seed, a few minutes each, residuals with two
+    probes); ``ci`` code paths
     only; ``paper`` every arm with 5 seeds at the paper's network size (a GPU's work).
     """
 
@@ -76,7 +77,10 @@ class PushTStudyConfig(ExperimentConfig):
     SIZES: ClassVar[dict] = {
         "ci": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="ci", n_episodes=2, max_steps=24,
                    score_steps=16, samplers=("ddim3-eta1", "ddim3"), residual_steps=(10,), residual_probes=1),
-        "book": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="book", eval_batch_size=50),
+        # two Hutchinson probes, not four: the live residuals illustrate (chapter 12); the recorded study's four
+        # carry the claims. Half the probes is 41% less diagnostic time (the forward residual is 57% of it)
+        "book": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="book", eval_batch_size=50,
+                     residual_probes=2),
         "full": {},
         "paper": dict(plan=PAPER_PLAN, train_profile="paper", samplers=("ddpm100", "ddim10")),
     }
