@@ -77,8 +77,7 @@ class PushTStudyConfig(ExperimentConfig):
     SIZES: ClassVar[dict] = {
         "ci": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="ci", n_episodes=2, max_steps=24,
                    score_steps=16, samplers=("ddim3-eta1", "ddim3"), residual_steps=(10,), residual_probes=1),
-        # two Hutchinson probes, not four: the live residuals illustrate (chapter 12); the recorded study's four
-        # carry the claims. Half the probes is 41% less diagnostic time (the forward residual is 57% of it)
+        # two Hutchinson probes, not four: 41% less diagnostic time (docs/DESIGN.md, "PushT")
         "book": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="book", eval_batch_size=50,
                      residual_probes=2),
         "full": {},
