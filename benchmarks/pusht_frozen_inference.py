@@ -30,7 +30,8 @@ from bkediff_minimal.nets import FrozenInference
 from bkediff_minimal.pusht.policy import DiffusionPolicy
 net = DiffusionPolicy.load(sys.argv[1]).model.eval()
 g = torch.Generator().manual_seed(0)
-x, t, c = torch.randn(25, 16, 2, generator=g), torch.randint(0, 100, (25,), generator=g), torch.randn(25, 10, generator=g)
+x, t = torch.randn(25, 16, 2, generator=g), torch.randint(0, 100, (25,), generator=g)
+c = torch.randn(25, 10, generator=g)
 frozen = FrozenInference(net)
 def per_call(f, n=200):
     for _ in range(10):

@@ -1,4 +1,5 @@
-"""Denoising and forecasting networks: Diffusion Policy's ConditionalUnet1D, an LSTM baseline, and frozen inference copies."""
+"""Denoising and forecasting networks: Diffusion Policy's ConditionalUnet1D, an LSTM baseline, and their frozen
+inference copies (`frozen`)."""
 from .conditional_unet1d import ConditionalResidualBlock1D, ConditionalUnet1D, SinusoidalPosEmb, count_parameters
 from .frozen import FrozenInference
 from .lstm import LSTMForecaster
