@@ -92,3 +92,13 @@ def test_policy_sampling_through_the_frozen_copy_is_bitwise_the_eager_sampling()
     twin = copy.deepcopy(pol)  # a copy traces its own weights
     assert twin._frozen_model._frozen is None and twin._frozen_model.net is twin.model
     assert np.array_equal(frozen, twin.sample(obs, generator=torch.Generator().manual_seed(7))["chunk"])
+
+
+def test_inference_mode_traces_too_and_gives_the_same_bits():
+    net, x = _net(), _inputs(4)
+    frozen = FrozenInference(net)
+    with torch.inference_mode():
+        out = frozen(*x)
+    assert frozen._frozen is not None
+    with torch.no_grad():
+        assert torch.equal(out, net(*x)) and torch.equal(frozen(*x), out)
