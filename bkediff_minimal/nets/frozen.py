@@ -6,7 +6,8 @@ lockstep evaluation). At these shapes much of an eager call is framework cost pe
 trace inlines the weights as constants, so the convolutions keep their weights in oneDNN's layout between calls
 and the graph runs without Python. The kernels and their order are the same, so the outputs are the same bits as
 the eager network's (`tests/test_frozen.py` checks this, and the recorded evaluations' canaries would catch a
-change); the ConditionalUnet1D policy's call at batch 25 takes about 8 ms instead of 12.6 ms on one core.
+change); the shipped 1.0M-parameter ConditionalUnet1D policy's call at batch 25 takes 8.1 ms instead of 9.8 ms
+on one core (`benchmarks/pusht_frozen_inference.py`).
 
 `FrozenInference` is used only where no gradient is wanted (``torch.is_grad_enabled()`` false and the network in
 eval mode); anywhere else, and for any network it cannot trace, it calls the eager network. The trace is keyed

@@ -175,7 +175,7 @@ class SwitchStudyConfig(ExperimentConfig):
     and the reverse ('b->a'), with the study's evaluation protocol (the same seeds, `n_episodes` episodes scored
     over `max_steps` steps, the headline sampler), and so is each arm alone: the pure arms every switched sampler
     is paired with, from the same evaluator. The episodes of a worker run in lockstep, `batch_size` at a time
-    (`evaluate.PushTEvalConfig.batch_size`; 1: one by one): five times faster than one by one, and the same
+    (`evaluate.PushTEvalConfig.batch_size`; 1: one by one): about four times faster than one by one, and the same
     episodes up to the batched network's rounding (which can part a rollout near a contact), so a switched sampler
     and its pure arms are always scored by the same evaluator.
     """

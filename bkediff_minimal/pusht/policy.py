@@ -77,7 +77,7 @@ class DiffusionPolicy(nn.Module):
         self.noise = make_noise(spec)
         self.schedule = NoiseSchedule(spec.num_train_timesteps)
         self._generator: torch.Generator | None = None
-        self._frozen_model = FrozenInference(self.model)  # what `sampling_eps` calls: the same outputs, ~1.5x faster
+        self._frozen_model = FrozenInference(self.model)  # what `sampling_eps` calls: the same outputs, ~1.2x faster
 
     # ------------------------------------------------------------------ data plumbing
     def fit_normalizers(self, states: ArrayLike, actions: ArrayLike) -> "DiffusionPolicy":
