@@ -102,3 +102,13 @@ def test_inference_mode_traces_too_and_gives_the_same_bits():
     assert frozen._frozen is not None
     with torch.no_grad():
         assert torch.equal(out, net(*x)) and torch.equal(frozen(*x), out)
+
+
+@torch.no_grad()
+def test_an_edit_through_data_that_no_version_counter_sees_still_reaches_the_frozen_graph():
+    net, x = _net(), _inputs(5)
+    frozen = FrozenInference(net)
+    frozen(*x)
+    for p in net.parameters():
+        p.data.mul_(1.1)  # .data bypasses the version counter: the key cannot see this edit
+    assert torch.equal(frozen(*x), net(*x))  # the frozen constants share the parameters' storage

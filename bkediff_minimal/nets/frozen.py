@@ -1,13 +1,13 @@
 """A network's inference copy: a TorchScript trace with its weights frozen in, rebuilt when the weights change.
 
 A sampler calls the denoiser ten to a hundred times per action chunk on small batches (25 chunks of 16 x 2 in a
-lockstep evaluation). At these shapes much of an eager call is framework cost per operator (Python dispatch of
-~100 modules, oneDNN re-reading the convolution weights on every call), not arithmetic. ``torch.jit.freeze`` of a
-trace inlines the weights as constants, so the convolutions keep their weights in oneDNN's layout between calls
-and the graph runs without Python. The kernels and their order are the same, so the outputs are the same bits as
-the eager network's (`tests/test_frozen.py` checks this, and the recorded evaluations' canaries would catch a
-change); the shipped 1.0M-parameter ConditionalUnet1D policy's call at batch 25 takes 8.1 ms instead of 9.8 ms
-on one core (`benchmarks/pusht_frozen_inference.py`).
+lockstep evaluation). At these shapes much of an eager call is framework cost per operator (the Python dispatch of
+~100 modules), not arithmetic. A trace records the operators once and ``torch.jit.freeze`` inlines the weights as
+constants (sharing the parameters' storage, so even an edit through ``.data``, which no version counter sees,
+reaches the graph), and the graph then runs without Python. The kernels and their order are the same, so the outputs
+are the same bits as the eager network's (`tests/test_frozen.py` checks this, and the recorded evaluations' canaries
+would catch a change); the shipped 1.0M-parameter ConditionalUnet1D policy's call at batch 25 takes 8.1 ms instead
+of 9.8 ms on one core (`benchmarks/pusht_frozen_inference.py`).
 
 `FrozenInference` is used only where no gradient is wanted (``torch.is_grad_enabled()`` false and the network in
 eval mode); anywhere else, and for any network it cannot trace, it calls the eager network. The trace is keyed

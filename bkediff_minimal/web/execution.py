@@ -24,7 +24,6 @@ import functools
 import hashlib
 import json
 import os
-import shutil
 import sys
 import tempfile
 import time
@@ -318,7 +317,8 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
         env["OMP_NUM_THREADS"] = os.environ.get("OMP_NUM_THREADS", "1")
     pending, running, done = list(todo), {}, set(every) - set(todo)
 
-    cores_dir = Path(tempfile.mkdtemp(prefix="bkediff_cores_"))
+    cores_tmp = tempfile.TemporaryDirectory(prefix="bkediff_cores_")  # removed when the pool block ends
+    cores_dir = Path(cores_tmp.name)
 
     def slots(stem: str) -> int:
         """The slots a running chapter holds: `SLOTS`' number until the chapter says it uses fewer cores
@@ -335,7 +335,7 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
         deps = set(every) - {LAST} if stem == LAST else set(READS.get(stem, ()))
         return not (deps & (set(todo) - done))
 
-    with ProcessPoolExecutor(max_workers=max(1, min(jobs, len(todo) or 1))) as pool:
+    with ProcessPoolExecutor(max_workers=max(1, min(jobs, len(todo) or 1))) as pool, cores_tmp:
         while pending or running:
             while (nxt := next((s for s in pending if ready(s)), None)) and \
                     (not running or sum(map(slots, running.values())) + slots(nxt) <= jobs):
@@ -362,7 +362,6 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
                 _store(cache, chapter_path(stem), nbformat.reads(res["notebook"], as_version=4), keys[stem],
                        res["seconds"])
                 log(f"  {stem}: {res['seconds']:.0f} s")
-    shutil.rmtree(cores_dir, ignore_errors=True)
     out["wall_s"] = round(time.perf_counter() - t_start, 1)
     return out
 
