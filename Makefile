@@ -1,7 +1,8 @@
 # Two commands do all set-up (see README.md):
 #   make book   create .venv if missing, install, execute the chapters (two at a time, only what changed) and
 #               build the HTML book from them (profile: book)
-#   make test   the same set-up, then unit tests, notebook tests (profile: ci) and a strict book build (profile: ci)
+#   make test   the same set-up, then unit tests, the emulated-processor leg (`emulated`), notebook tests
+#               (profile: ci) and a strict book build (profile: ci)
 SHELL   := /bin/bash
 PYTHON  ?= python3
 VENV    ?= .venv
@@ -40,7 +41,7 @@ book: $(STAMP)
 # The notebook tests and the strict build each execute one chapter at a time, on one core: on two cores they run
 # side by side (what one computes into the artifact cache the other reads; the cache's file locks keep them apart).
 test: $(STAMP)
-	$(MAKE) --no-print-directory lint unit
+	$(MAKE) --no-print-directory lint unit emulated
 	$(MAKE) --no-print-directory -j2 --output-sync=target notebooks strict-book
 	$(MAKE) --no-print-directory browser
 
@@ -54,6 +55,23 @@ lint: $(STAMP)
 UNIT_JOBS ?= 2
 unit: $(STAMP)
 	$(BIN)/python -m pytest tests $(if $(filter 0,$(UNIT_JOBS)),,-n $(UNIT_JOBS) --dist loadscope)
+
+# Another processor on this one (bkediff_minimal/experiments/machine.py): torch, oneDNN and MKL pick their kernels
+# from the CPU, and these variables make an AVX-512/AMX machine take the AVX2 paths that an AMD EPYC or an older
+# Intel runs (the `default` paths too, for the canaries). Under them: the recorded experiments' canaries (verified
+# within the measured tolerances, tests/test_recorded_canaries.py), the dataset's regeneration, and the chapters
+# that compare a live run with a record, on an artifact cache of their own (so that they compute, not read).
+EMULATE_AVX2    := ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2
+EMULATE_DEFAULT := ATEN_CPU_CAPABILITY=default ONEDNN_MAX_CPU_ISA=SSE41 MKL_ENABLE_INSTRUCTIONS=SSE4_2
+EMULATED_TESTS  := tests/test_recorded_canaries.py tests/test_provenance_canary.py tests/test_pusht_dataset.py
+EMULATED_CHAPTERS := 10_pusht_benchmark 13_pusht_cm_failure
+.PHONY: emulated
+emulated: $(STAMP)
+	$(EMULATE_AVX2) $(BIN)/python -m pytest $(EMULATED_TESTS) -q -n 2 --dist loadscope
+	$(EMULATE_DEFAULT) $(BIN)/python -m pytest tests/test_recorded_canaries.py -q -n 2
+	rm -rf _build/emulated_artifacts
+	$(EMULATE_AVX2) BKEDIFF_ARTIFACTS=$(CURDIR)/_build/emulated_artifacts BKEDIFF_PROFILE=ci $(BIN)/python \
+	  tests/run_notebooks.py $(EMULATED_CHAPTERS)
 
 notebooks: $(STAMP)
 	BKEDIFF_PROFILE=ci $(BIN)/python tests/run_notebooks.py

@@ -35,7 +35,7 @@ from bkediff_minimal.experiments.chapter import (  # noqa: E402
     times_table,
 )
 from bkediff_minimal.experiments.config import PROFILES  # noqa: E402
-from bkediff_minimal.experiments.recorded import machine_description  # noqa: E402
+from bkediff_minimal.experiments.machine import machine_description  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

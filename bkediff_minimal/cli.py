@@ -55,6 +55,9 @@ def _canary_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tree", help="with --record: the checkout that produced the recorded results")
     p.add_argument("--note", default="", help="with --record: a note stored with the canary")
     p.add_argument("--no-run", action="store_true", help="compare fingerprints only, run no canary")
+    p.add_argument("--measure-tolerances", nargs="*", metavar="NAME",
+                   help="run every canary (or those NAMEd) under each instruction set (native, avx2, default) "
+                        "and write their rows of results/canary_tolerances.json")
 
 
 def _canary_run(args: argparse.Namespace) -> int:
@@ -68,9 +71,14 @@ def _canary_run(args: argparse.Namespace) -> int:
         if not os.path.isdir(os.path.join(args.tree, "bkediff_minimal")):
             raise UserError("not a checkout of the project", "--tree", args.tree,
                             "a folder holding the bkediff_minimal package")
-    argv = (["--record", args.record] if args.record else []) + (["--tree", args.tree] if args.tree else []) + \
-        (["--note", args.note] if args.note else []) + (["--no-run"] if args.no_run else [])
-    return canary.main(argv)
+    measure = args.measure_tolerances
+    if measure is not None and (args.record or args.no_run):
+        raise UserError("--measure-tolerances runs alone", "--measure-tolerances", " ".join(measure),
+                        "no --record or --no-run beside it")
+    for name in measure or ():
+        check_choice("--measure-tolerances", name, sorted(canary.RECORDED), what="recorded experiment")
+    return canary.main(args.record, args.tree, args.note, args.no_run,
+                       None if measure is None else (measure or list(canary.RECORDED)))
 
 
 COMMANDS = {

@@ -28,6 +28,7 @@ from typing import Any, Iterable
 from .claims.records import (  # noqa: F401 (re-exported: the report's public names)
     RECORDED_PROFILE,
     STATUSES,
+    TIMING_CLAIMS,
     Claim,
     claim,
     live_dir,
@@ -37,8 +38,9 @@ from .claims.records import (  # noqa: F401 (re-exported: the report's public na
 )
 from .errors import check_choice
 from .experiments.artifacts import warn
-from .experiments.canary import RECORDED
+from .experiments.canary import OK_STATUSES, RECORDED
 from .experiments.config import PROFILES, current_profile
+from .experiments.machine import describe, machine_description
 from .experiments.provenance import changed_modules, current_tree
 from .experiments.recorded import status as experiment_status
 from .paths import results_root
@@ -161,7 +163,7 @@ def standing(rec: dict, experiments: dict | None = None) -> str:
             if rec["experiment"] not in memo:
                 memo[rec["experiment"]] = experiment_status(rec["experiment"])
             st = memo[rec["experiment"]]
-            if st["status"] not in ("current", "verified", "verified (within 1e-5)"):
+            if st["status"] not in OK_STATUSES:
                 return f"stale: {st['detail']}" if st["status"] == "stale" else f"stale: {st['status']}: {st['detail']}"
             rule = _changed(rec.get("rule_fingerprint"))
             if rule:
@@ -175,7 +177,18 @@ def standing(rec: dict, experiments: dict | None = None) -> str:
     if not fp:
         return "stale: recorded without a fingerprint"
     changed = sorted(set(_changed(fp)) | set(_changed(rec.get("rule_fingerprint"))))
-    return f"stale: {_names(changed)} changed" if changed else "current"
+    if changed:
+        return f"stale: {_names(changed)} changed"
+    exp = rec.get("experiment")
+    if exp in RECORDED:  # a chapter's record of numbers it read from a recorded experiment: that one's standing
+        memo = {} if experiments is None else experiments
+        if exp not in memo:
+            memo[exp] = experiment_status(exp)
+        st = memo[exp]
+        if st["status"] not in OK_STATUSES:
+            return f"stale: reads results/{exp}, which is {st['status']}: {st['detail']}"
+        return "current" if st["status"] == "current" else f"{st['status']} (canary of {exp}, which it reads)"
+    return "current"
 
 
 def staleness(rec: dict, experiments: dict | None = None) -> str:
@@ -215,7 +228,7 @@ def claims_table(profile: str | None = None) -> list[dict]:
         if chosen is None:
             row.update(measured="—", run="—", status="not yet measured", decided="not yet measured",
                        note=f"to be measured in chapter {CHAPTER_OF.get(c.id, '?')}", profile="—", seeds="—",
-                       source="—", standing="—", commit="—", time="—")
+                       source="—", standing="—", commit="—", time="—", machine="—")
         else:
             seeds = _seeds_text(chosen.get("seeds", ()))
             kind = "recorded" if chosen.get("_recorded") or chosen.get("_recorded_run") else "live"
@@ -224,13 +237,24 @@ def claims_table(profile: str | None = None) -> list[dict]:
                    f"{chosen.get('commit', '?')}; {stand}")
             note = chosen["note"]
             live = r.get("live")
-            if live is not None and live is not chosen and live["measured"] != chosen["measured"]:
+            machine = describe(chosen.get("machine"))
+            if c.section == "PushT":  # which PushT: every policy so far reads the state; the paper's read images
+                obs = (chosen.get("config") or {}).get("obs", "state")
+                run += f"; {obs} observations" + (" (the paper's PushT policies read images)" if obs == "state" else "")
+            if c.id in TIMING_CLAIMS:  # a time: say whose, and put this machine's beside it
+                run += f"; timed on {machine}"
+                here = describe(machine_description())
+                if live is not None and live is not chosen:
+                    note += f" [this machine ({here}), live {prof}: {live['measured']}]"
+                else:
+                    note += f" [this machine: {here}; run the chapter to time it here]"
+            elif live is not None and live is not chosen and live["measured"] != chosen["measured"]:
                 note += f" [live {prof}: {live['measured']}]"
             stale = stand if stand.startswith("stale") else ""
             status = chosen["status"] + (f" ({stale})" if stale else "")
             row.update(measured=chosen["measured"], run=run, status=status, note=note, decided=chosen["status"],
                        profile=chosen["profile"], seeds=seeds, source=chosen["_source"], standing=stand,
-                       commit=chosen.get("commit", "?"), time=chosen.get("time", "?"))
+                       commit=chosen.get("commit", "?"), time=chosen.get("time", "?"), machine=machine)
         rows.append(row)
     return rows
 

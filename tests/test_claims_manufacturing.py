@@ -25,8 +25,16 @@ def test_m2_ill_defined_by_construction(eps, vacuous):
 ])
 def test_m3(inf, lstm, se, status, words):
     d = claims.decide("M3", rmse_infdiff=inf, rmse_lstm=lstm, se_diff=se, rmse_colored_mse=1.2, rmse_persistence=1.4,
-                      rmse_train_mean=1.2)
+                      rmse_train_mean=1.2, rmse_literal=inf, variant="cm")
     assert d.status == status and words in d.note
+    assert "literal" not in d.measured and d.value["variant"] == "cm"
+
+
+def test_m3_names_the_literal_method_beside_the_variant_chosen_on_validation():
+    d = claims.decide("M3", rmse_infdiff=1.17, rmse_lstm=1.14, se_diff=0.02, rmse_colored_mse=1.2,
+                      rmse_persistence=1.5, rmse_train_mean=1.3, rmse_literal=2.9, variant="cm-xi")
+    assert "InfDiff (cm-xi) RMSE 1.170" in d.measured and "literal CM (eta) 2.900" in d.measured
+    assert "chosen on validation" in d.note and d.value["literal"] == 2.9
 
 
 @pytest.mark.parametrize("inf, lstm, se, status", [

@@ -131,3 +131,42 @@ def test_a_clone_answers_every_claim():
     prov = json.loads((REPO_RESULTS / "claims" / "book" / "provenance.json").read_text())
     assert prov["profile"] == "book" and prov["commit"] and prov["chapters"]
     assert all("wall_s" in e and "claims" in e for e in prov["chapters"].values())
+
+
+def test_records_say_where_they_are_from_and_timing_claims_show_both_machines(monkeypatch):
+    from bkediff_minimal.experiments.machine import describe, machine_description
+
+    monkeypatch.setenv(RECORD_ENV, "book")
+    report.record("M8", "727 ms per window", status="reproduced", profile="book", experiment="conwip_detector")
+    path = recorded_dir("book") / "M8.json"
+    rec = json.loads(path.read_text())
+    assert rec["machine"]["torch_isa"] and rec["config"] == {"profile": "book"} and rec["commit"]
+    rec["machine"] = dict(rec["machine"], cpu="Intel(R) Xeon(R) Processor", torch_isa="AVX512")
+    path.write_text(json.dumps(rec))
+    (live_dir("book") / "M8.json").unlink()  # a clone: only the recorded time
+    row = _row("M8", "book")
+    assert "timed on Intel(R) Xeon(R) Processor, AVX512" in row["run"] and row["machine"].startswith("Intel")
+    assert f"this machine: {describe(machine_description())}" in row["note"]
+    # the reader's own run stands beside the recorded one, each with its machine
+    monkeypatch.setenv(RECORD_ENV, "")
+    report.record("M8", "1150 ms per window", status="partly", profile="book", experiment="conwip_detector")
+    row = _row("M8", "book")
+    assert row["measured"] == "727 ms per window" and "live book: 1150 ms per window" in row["note"]
+    # a claim that is not a time says nothing of machines in its note
+    claims.record("T4", max_rel_diff=1e-9, seeds=[0], profile="book", experiment="02_mercer_spectra")
+    assert "machine" not in _row("T4", "book")["note"]
+
+
+def test_a_chapter_record_that_reads_a_recorded_experiment_takes_its_standing(monkeypatch):
+    monkeypatch.setenv(RECORD_ENV, "book")
+    report.record("M3", "RMSE 1.17 vs 1.14", status="not reproduced", profile="book",
+                  experiment="conwip_forecasters", produced_by=["bkediff_minimal.kernels"])
+    (live_dir("book") / "M3.json").unlink()
+    standings = {"current": "current", "verified": "verified (canary of conwip_forecasters, which it reads)"}
+    for status, shown in standings.items():
+        monkeypatch.setattr(report, "experiment_status", lambda name, s=status: {"status": s, "detail": "x"})
+        assert _row("M3", "book")["standing"] == shown
+    monkeypatch.setattr(report, "experiment_status",
+                        lambda name: {"status": "stale", "detail": "canary stage 'train' differs"})
+    row = _row("M3", "book")
+    assert row["standing"].startswith("stale: reads results/conwip_forecasters, which is stale")

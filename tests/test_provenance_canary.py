@@ -26,7 +26,8 @@ def test_moved_function_leaves_the_study_verified_and_a_loss_constant_makes_it_s
     diag.write_text(text[:start] + text[end:])
     edit(diag, "from ..diffusion import q_sample", "from ..diffusion import q_sample\nfrom .calls import call_steps")
     r = json.loads(run_in(moved, CHECK))
-    assert r["status"] == "verified", r
+    # bit for bit on the recording machine, within the measured tolerance on another processor
+    assert r["status"] == ("verified" if r["same_machine"] else "verified (within tolerance)"), r
     assert "bkediff_minimal.pusht.calls" in r["changed"] and "bkediff_minimal.pusht.diagnostics" in r["changed"]
 
     changed = copy_checkout(tmp_path / "changed", results=True)

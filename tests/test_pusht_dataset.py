@@ -1,4 +1,5 @@
-"""The shipped PushT demonstration dataset: layout, size, quality, and bit-exact regeneration of two episodes."""
+"""The shipped PushT demonstration dataset: layout, size, quality, and regeneration of two episodes
+(bit for bit on the generating machine, within the measured libm rounding elsewhere)."""
 import numpy as np
 import pytest
 
@@ -39,20 +40,28 @@ def test_expert_targets_on_the_first_100_demo_seeds(data):
     assert data["attempt_max_reward"][first].mean() >= 0.95
 
 
-def test_regenerating_two_episodes_gives_the_shipped_ones_exactly(data):
+def test_regenerating_two_episodes_gives_the_shipped_ones(data):
+    # Bit for bit on the machine that generated the file; on another CPU within the measured libm rounding.
+    from bkediff_minimal.experiments.machine import same_arithmetic
+
+    exact = same_arithmetic(data["meta"].get("machine"))
     eps = dataset.episodes(data)
     shortest = sorted(range(len(eps)), key=lambda i: len(eps[i]["actions"]))[:2]
     for i in shortest:
         r = dataset.expert_episode(eps[i]["seed"], max_steps=data["meta"]["max_steps"])
-        assert np.array_equal(r["states"], eps[i]["states"])
-        assert np.array_equal(r["actions"], eps[i]["actions"])
-        assert np.array_equal(r["coverage"], eps[i]["coverage"])
+        assert r["success"] and len(r["actions"]) == len(eps[i]["actions"])
+        d = dataset.regeneration_difference(r, eps[i])
+        assert d == 0.0 if exact else d <= dataset.REGENERATION_ATOL, d
 
 
 def test_shipped_dataset_is_reproduced_by_todays_expert():
     from bkediff_minimal.pusht import dataset
 
     data = dataset.load()
-    assert dataset.standing(data, n_check=1) in ("current", "verified")
+    assert dataset.standing(data, n_check=1) in ("current", "verified", "verified (within tolerance)")
     tampered = dict(data, actions=data["actions"] + 1e-3, meta=dict(data["meta"], source_hash="0" * 16))
     assert dataset.standing(tampered, n_check=1) == "stale"
+    assert dataset.regeneration_difference({"states": np.zeros((3, 5)), "actions": np.zeros((3, 2)),
+                                            "coverage": np.zeros(3)},
+                                           {"states": np.zeros((4, 5)), "actions": np.zeros((4, 2)),
+                                            "coverage": np.zeros(4)}) == float("inf")

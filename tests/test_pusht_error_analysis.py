@@ -137,6 +137,33 @@ def test_paired_difference_by_hand():
         ea.paired_difference(a, b[:3])
 
 
+def test_live_and_recorded_switch_runs_agree_bitwise_on_the_recording_machine_and_in_means_elsewhere():
+    from bkediff_minimal.experiments.machine import machine_description
+
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0, 1, 50)
+
+    def study(shift, chaos=0):
+        r = base.copy()
+        r[:chaos] = rng.uniform(0, 1, chaos)  # chaotic episodes: redrawn
+        return {"runs": [{"order": "a->b", "switch_t": 40, "max_reward": r + shift}],
+                "pure": {"x": base + shift, "y": base}}
+
+    here, other = machine_description(), dict(machine_description(), cpu="another CPU")
+    rec = dict(study(0.0), machine=here)
+    assert ea.agreement_with_recorded(study(0.0), rec)["agree"]
+    # on the recording machine one changed episode is a failure, however small
+    assert not ea.agreement_with_recorded(study(0.0, chaos=1), rec)["agree"]
+    # elsewhere: a few chaotic episodes pass, a shift of every mean does not
+    rec = dict(rec, machine=other)
+    a = ea.agreement_with_recorded(study(0.0, chaos=5), rec)
+    assert a["agree"] and not a["same_machine"] and a["n_matched"] == 3, a
+    assert a["z_limit"] == pytest.approx(2.394, abs=1e-3)  # Phi^-1(1 - 0.05 / 6)
+    assert not ea.agreement_with_recorded(study(0.05), rec)["agree"]
+    with pytest.raises(ValueError, match="level"):
+        ea.agreement_with_recorded(study(0.0), rec, level=1.5)
+
+
 def test_switch_config_validates():
     with pytest.raises(ValueError, match="switch_steps"):
         ea.SwitchStudyConfig(switch_steps=())

@@ -14,4 +14,4 @@ from bkediff_minimal.paths import repo_root
 def test_recorded_experiment_is_current_or_verified(name, monkeypatch):
     monkeypatch.setenv("BKEDIFF_RESULTS", str(repo_root() / "results"))  # the committed records, not the test's
     r = canary.check(name)
-    assert r["status"] in ("current", "verified", "verified (within 1e-5)"), f"{name}: {r['status']}: {r['detail']}"
+    assert r["status"] in canary.OK_STATUSES, f"{name}: {r['status']}: {r['detail']}"

@@ -68,9 +68,13 @@ def m2(*, eps: float, train_steps: int, params: int) -> Decision:
 
 @rule("M3")
 def m3(*, rmse_infdiff: float, rmse_lstm: float, se_diff: float, rmse_colored_mse: float,
-       rmse_persistence: float, rmse_train_mean: float) -> Decision:
+       rmse_persistence: float, rmse_train_mean: float, rmse_literal: float, variant: str) -> Decision:
     """Reproduced if InfDiff's RMSE is lower than the LSTM's by more than 2 s.e. and by at least M3_MIN_GAIN;
-    partly if lower beyond 2 s.e. but by less; not reproduced otherwise (the note says which way it goes)."""
+    partly if lower beyond 2 s.e. but by less; not reproduced otherwise (the note says which way it goes).
+
+    `rmse_infdiff` is InfDiff's variant chosen on validation RMSE (`variant`: 'cm', the paper's parameterization
+    predicting the colored noise eta, or 'cm-xi', predicting the white draw xi); `rmse_literal` is the paper's
+    literal method ('cm'), shown beside it whichever was chosen."""
     d = rmse_infdiff - rmse_lstm
     gain = 1 - rmse_infdiff / rmse_lstm
     lower = below(d, se_diff)
@@ -79,12 +83,18 @@ def m3(*, rmse_infdiff: float, rmse_lstm: float, se_diff: float, rmse_colored_ms
            "higher": "the LSTM, trained with MSE, estimates the conditional mean directly and has the lower RMSE; "
                      "this agrees with M4's table, not with M3",
            "no difference": "InfDiff and the LSTM do not differ beyond 2 s.e"}[direction(d, se_diff)]
-    note = (f"Same test windows, book-size networks; colored + MSE arm: {rmse_colored_mse:.3f}. Difference "
-            f"{pm_diff(d, se_diff)} jobs (s.e. over blocks of test windows): {how}. Rule: reproduced if InfDiff is "
-            f"lower by more than 2 s.e. and by at least {100 * M3_MIN_GAIN:.0f}%, partly if lower by less.")
-    return Decision("M3", f"InfDiff RMSE {rmse_infdiff:.3f} vs LSTM {rmse_lstm:.3f} jobs ({-gain:+.1%}); persistence "
-                          f"{rmse_persistence:.3f}, training mean {rmse_train_mean:.3f}",
-                    {"infdiff": rmse_infdiff, "lstm": rmse_lstm, "relative": -gain, "se_diff": se_diff}, status, note)
+    chosen = ("the paper's CM (eta) forecaster" if variant == "cm" else
+              f"CM predicting xi, chosen on validation over the paper's literal CM (eta) forecaster, whose RMSE is "
+              f"{rmse_literal:.3f} ({rmse_literal / rmse_lstm - 1:+.1%} against the LSTM)")
+    note = (f"Same test windows, book-size networks; InfDiff here is {chosen}; colored + MSE arm: "
+            f"{rmse_colored_mse:.3f}. Difference {pm_diff(d, se_diff)} jobs (s.e. over blocks of test windows): "
+            f"{how}. Rule: reproduced if InfDiff is lower by more than 2 s.e. and by at least "
+            f"{100 * M3_MIN_GAIN:.0f}%, partly if lower by less.")
+    literal = "" if variant == "cm" else f", literal CM (eta) {rmse_literal:.3f}"
+    return Decision("M3", f"InfDiff ({variant}) RMSE {rmse_infdiff:.3f} vs LSTM {rmse_lstm:.3f} jobs ({-gain:+.1%})"
+                          f"{literal}; persistence {rmse_persistence:.3f}, training mean {rmse_train_mean:.3f}",
+                    {"infdiff": rmse_infdiff, "lstm": rmse_lstm, "relative": -gain, "se_diff": se_diff,
+                     "literal": rmse_literal, "variant": variant}, status, note)
 
 
 @rule("M4")

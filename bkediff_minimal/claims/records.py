@@ -9,7 +9,8 @@ A record is a small JSON file per claim id (`write_record`):
 * a recorded experiment's record (``recorded=True``: the ``full`` PushT study) goes to
   ``results/<experiment>/claims/<id>.json``.
 
-Every record carries the *fingerprint* of the code that produced it (`experiments.provenance`; by default the
+Every record carries the commit, the config (or the profile it follows from), the machine that computed it
+(`experiments.machine.machine_description`: CPU, the kernels torch chose, threads, versions) and the *fingerprint* of the code that produced it (`experiments.provenance`; by default the
 project modules the process has imported, less the ones that only display or write results, `NOT_MEASURING`) and
 the *rule fingerprint* of the claim rule that decided its status (`claims.registry`), so that the report can say
 which module changed since.
@@ -24,14 +25,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
-from ..experiments.artifacts import atomic_write_text
+from ..experiments.artifacts import atomic_write_text, config_json
 from ..experiments.config import current_profile
+from ..experiments.machine import machine_description
 from ..experiments.provenance import fingerprint_of, loaded_project_modules
 from ..experiments.recorded import git_commit
 from ..paths import artifact_root, package_data, results_root
 
 STATUSES = ("reproduced", "partly", "not reproduced", "ill-defined in the paper")
 RECORD_ENV = "BKEDIFF_RECORD_CLAIMS"  # comma-separated profiles whose chapter records also go to results/claims/
+# Claims whose number is a time (M8's detector latency, M16's simulator and training speed): decided on the value
+# of the machine that recorded it, and always shown with that machine (the report puts this machine beside it).
+TIMING_CLAIMS = ("M8", "M16")
 RECORDED_PROFILE = "book"  # the profile whose recorded chapter records a clone ships
 LOG_ENV = "BKEDIFF_CLAIMS_LOG"  # a file each written record's id is appended to (how the claims command counts)
 # Modules a chapter imports that only display, dispatch or write results: not part of what produced a number.
@@ -108,8 +113,13 @@ def measuring_modules() -> list[str]:
 
 def write_record(claim_id: str, measured: str, *, status: str, note: str = "", value: Any = None,
                  seeds: Iterable[int] | str = (), produced_by: Iterable[Any] = (), rule_code: Iterable[Any] = (),
-                 experiment: str = "", profile: str | None = None, recorded: bool = False) -> Path:
-    """Write one claim record (see the module docstring); returns the path of the primary record."""
+                 experiment: str = "", profile: str | None = None, recorded: bool = False,
+                 config: Any = None, machine: dict | None = None) -> Path:
+    """Write one claim record (see the module docstring); returns the path of the primary record.
+
+    `config`: the experiment's config (an `ExperimentConfig` or plain data); a chapter's record, whose configs all
+    follow from its profile, records ``{"profile": ...}``. `machine`: the machine that computed the numbers when
+    that is not this one (a recorded experiment's claims re-derived elsewhere from its files)."""
     claim(claim_id)  # validates the id
     if status not in STATUSES:
         raise ValueError(f"status={status!r}; expected one of {STATUSES}")
@@ -128,6 +138,8 @@ def write_record(claim_id: str, measured: str, *, status: str, note: str = "", v
         "fingerprint": fingerprint_of(*produced_by),
         "rule_fingerprint": rule_fingerprint(*rule_code) if rule_code else None,
         "commit": git_commit() or "unknown",
+        "config": json.loads(config_json(config)) if config is not None else {"profile": prof},
+        "machine": machine if machine is not None else machine_description(),
         "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     if recorded:

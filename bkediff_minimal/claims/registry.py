@@ -88,19 +88,20 @@ def decide(claim_id: str, **numbers: Any) -> Decision:
 
 
 def record(claim_id: str, *, seeds: Iterable[int] | str = (), experiment: str = "", profile: str | None = None,
-           produced_by: Iterable[Any] = (), **numbers: Any) -> Decision:
+           produced_by: Iterable[Any] = (), config: Any = None, **numbers: Any) -> Decision:
     """Decide `claim_id` from `numbers` and write its record; returns the decision (a chapter prints or asserts
-    on it). `seeds`, `experiment`, `profile` and `produced_by` go to the record (`claims.records.write_record`)."""
+    on it). `seeds`, `experiment`, `profile`, `produced_by` and `config` go to the record (`claims.records.write_record`)."""
     d = decide(claim_id, **numbers)
     write_record(claim_id, d.measured, status=d.status, note=d.full_note, value=_jsonable(d.value),
                  seeds=seeds if seeds != () else d.seeds, produced_by=produced_by, rule_code=[rule_for(claim_id)],
-                 experiment=experiment, profile=profile)
+                 experiment=experiment, profile=profile, config=config)
     return d
 
 
 def record_decisions(decisions: Iterable[Decision | dict], *, experiment: str, ids: Iterable[str] | None = None,
                      profile: str | None = None, recorded: bool = False, note_suffix: str = "",
-                     produced_by: Iterable[Any] = ()) -> list[Path]:
+                     produced_by: Iterable[Any] = (), config: Any = None,
+                     machine: dict | None = None) -> list[Path]:
     """Write the records of already-made decisions (e.g. every claim a PushT study answers; `ids` picks some)."""
     keep = None if ids is None else set(ids)
     paths = []
@@ -111,7 +112,7 @@ def record_decisions(decisions: Iterable[Decision | dict], *, experiment: str, i
         paths.append(write_record(d["id"], d["measured"], status=d["status"], note=d["note"] + note_suffix,
                                   value=_jsonable(d["value"]), seeds=d["seeds"], produced_by=produced_by,
                                   rule_code=[rule_for(d["id"])], experiment=experiment, profile=profile,
-                                  recorded=recorded))
+                                  recorded=recorded, config=config, machine=machine))
     return paths
 
 

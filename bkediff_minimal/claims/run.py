@@ -72,7 +72,6 @@ def run_chapters(profile: str, chapters: list[str] | None = None, record: bool =
     reads others' records after them); returns ``{"chapters": {stem: {"wall_s", "claims", "error"}}, "ok",
     "wall_s"}`` and, with `record`, writes ``results/claims/<profile>/`` and its provenance."""
     from ..experiments.config import PROFILES
-    from ..experiments.recorded import git_commit, machine_description
 
     if profile not in PROFILES:
         raise ValueError(f"profile={profile!r} is not a profile; expected one of {', '.join(PROFILES)}")
@@ -122,22 +121,44 @@ def run_chapters(profile: str, chapters: list[str] | None = None, record: bool =
             for rid, rec in read_records(folder).items():
                 if rid not in written:
                     Path(rec["_path"]).unlink()
-        prov_path = folder / PROVENANCE
-        prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
-        chapters_prov = dict(prov.get("chapters", {}))
-        chapters_prov.update(out["chapters"])
-        prov = {"profile": profile, "command": f"python -m bkediff_minimal claims --profile {profile} --record"
-                + (f" --jobs {jobs}" if jobs > 1 else "")
-                + ("" if chapters == every else " --chapters " + " ".join(chapters)),
-                "commit": git_commit() or "unknown", "machine": machine_description(),
-                "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_s": out["wall_s"], "jobs": jobs,
-                "complete": out["ok"] and set(chapters_prov) >= set(every),
-                "chapters": {c: chapters_prov[c] for c in every if c in chapters_prov}}
-        from ..experiments.artifacts import atomic_write_text
-
-        atomic_write_text(prov_path, json.dumps(prov, indent=1) + "\n")
+        command = (f"python -m bkediff_minimal claims --profile {profile} --record"
+                   + (f" --jobs {jobs}" if jobs > 1 else "")
+                   + ("" if chapters == every else " --chapters " + " ".join(chapters)))
+        write_run_provenance(profile, out["chapters"], command, out["wall_s"], jobs, ok=out["ok"])
         out["recorded_to"] = str(folder)
     return out
+
+
+def write_run_provenance(profile: str, chapters: dict, command: str, wall_s: float, jobs: int, ok: bool) -> Path:
+    """Write ``results/claims/<profile>/provenance.json`` for a run that recorded `chapters` ({stem: {"wall_s" or
+    "seconds", "claims", "error"?}}): the run's command, commit, machine and wall time, and per chapter when, at
+    which commit and on which machine its records were written. Chapters this run did not execute keep their
+    entries from the run that did (their records are that run's)."""
+    from ..experiments.artifacts import atomic_write_text
+    from ..experiments.machine import describe, machine_description
+    from ..experiments.recorded import git_commit
+
+    folder = recorded_dir(profile)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / PROVENANCE
+    try:
+        prev = json.loads(path.read_text()) if path.exists() else {}
+    except ValueError:
+        prev = {}
+    commit, machine = git_commit() or "unknown", machine_description()
+    entries = dict(prev.get("chapters", {}))
+    for stem, e in chapters.items():
+        entries[stem] = {"wall_s": e.get("wall_s", e.get("seconds")), "claims": e.get("claims", []),
+                         "finished": e.get("finished", time.strftime("%Y-%m-%dT%H:%M:%S")), "commit": commit,
+                         "machine": describe(machine), **({"error": e["error"]} if "error" in e else {})}
+    every = claim_chapters()
+    prov = {"profile": profile, "command": command, "commit": commit, "machine": machine,
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_s": wall_s, "jobs": jobs,
+            "executed": sorted(chapters),
+            "complete": ok and all(c in entries and "error" not in entries[c] for c in every),
+            "chapters": {c: entries[c] for c in every if c in entries}}
+    atomic_write_text(path, json.dumps(prov, indent=1) + "\n")
+    return path
 
 
 def summary(profile: str, ids=None) -> str:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import subprocess
 import time
 from pathlib import Path
@@ -18,7 +17,8 @@ from typing import Any, Iterable
 
 from ..paths import repo_root, results_root
 from .artifacts import atomic_write_text, config_json
-from .canary import RECORDED, check_cached
+from .canary import OK_STATUSES, RECORDED, check_cached
+from .machine import machine_description
 from .provenance import changed_modules, current_tree, fingerprint_of
 
 
@@ -33,27 +33,6 @@ def git_commit() -> str:
         return head + ("+" if head and dirty else "")
     except (OSError, subprocess.SubprocessError):
         return ""
-
-
-def machine_description() -> dict[str, Any]:
-    """What ran it: CPU model, core count, torch threads and device, OS and Python."""
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    info = {"cpu": cpu, "cores": os.cpu_count(), "os": platform.platform(), "python": platform.python_version()}
-    try:
-        import torch
-
-        info.update(torch=torch.__version__, torch_threads=torch.get_num_threads(),
-                    gpu=torch.cuda.get_device_name(0) if torch.cuda.is_available() else None)
-    except ImportError:
-        pass
-    return info
 
 
 def write_provenance(experiment: str, config: Any, produced_by: Iterable[Any], wall_s: float,
@@ -102,4 +81,4 @@ def is_stale(experiment: str) -> bool:
     """True when the recorded run cannot be vouched for: no record, or its canary no longer reproduces."""
     if read_provenance(experiment) is None:
         return True
-    return status(experiment)["status"] not in ("current", "verified", "verified (within 1e-5)")
+    return status(experiment)["status"] not in OK_STATUSES

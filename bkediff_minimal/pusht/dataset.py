@@ -9,8 +9,8 @@ Diffusion Policy keeps its demonstrations in a zarr replay buffer: all steps of 
 * ``episode_ends`` (E,): cumulative lengths (episode e is rows ``episode_ends[e-1]:episode_ends[e]``);
 * ``seeds`` (E,): the start-state seed of each episode (Diffusion Policy's legacy sampler);
 * ``attempt_*``: every episode tried (successes and failures), so the expert's success rate is in the file;
-* ``meta``: JSON with the generator version, the source hash of the expert and the environment, and the expert's
-  parameters.
+* ``meta``: JSON with the generator version, the source hash of the expert and the environment, the expert's
+  parameters and the machine that generated it (files from before it was recorded came from an Intel Xeon).
 
 Only successful episodes (coverage > 0.95 within 300 steps) are kept. Demonstration seeds start at
 ``DEMO_SEED_START = 0`` and are tried in order until enough episodes succeeded; they are disjoint from the
@@ -32,6 +32,7 @@ import numpy as np
 
 from ..errors import BudgetExhausted, InputFileError, check_int
 from ..experiments.artifacts import atomic_savez, source_hash
+from ..experiments.machine import machine_description
 from ..experiments.progress import progress
 from .expert import ExpertParams, run_expert_episode
 
@@ -109,7 +110,8 @@ def generate(n_episodes: int = 200, max_steps: int = 300, seed_start: int = DEMO
     wall = time.perf_counter() - t0
     meta = dict(generator_version=GENERATOR_VERSION, source_hash=generator_source_hash(),
                 expert_params=dataclasses.asdict(ExpertParams()), max_steps=max_steps, seed_start=seed_start,
-                n_workers=n_workers, wall_s=wall, convention="Diffusion Policy legacy reset (RandomState(seed))")
+                n_workers=n_workers, wall_s=wall, convention="Diffusion Policy legacy reset (RandomState(seed))",
+                machine=machine_description())
     data = dict(
         states=np.concatenate([r["states"] for r in kept]),
         actions=np.concatenate([r["actions"] for r in kept]),
@@ -164,16 +166,39 @@ def is_current(data: dict) -> bool:
     return data["meta"].get("source_hash") == generator_source_hash()
 
 
+# The expert's pymunk episodes are float64, but glibc's libm picks other variants of sin/cos (FMA or not) on
+# another CPU, so regenerating the shipped episodes (recorded on an Intel Xeon with AVX-512) on an AMD EPYC with
+# AVX2 moved the states by at most 5.7e-13 px over five episodes (lengths, success and coverage unchanged); the
+# expert's feedback keeps that from growing. The tolerance is that measurement with a margin of about 2000 and
+# still a million times below a pixel.
+REGENERATION_ATOL = 1e-9
+
+
+def regeneration_difference(regenerated: dict, shipped: dict) -> float:
+    """Largest absolute difference between a regenerated and a shipped episode over states, actions and
+    coverage; inf when their lengths differ (a different episode, not a rounding)."""
+    worst = 0.0
+    for k in ("states", "actions", "coverage"):
+        a, b = np.asarray(regenerated[k]), np.asarray(shipped[k])
+        if a.shape != b.shape:
+            return float("inf")
+        worst = max(worst, float(np.max(np.abs(a - b))) if a.size else 0.0)
+    return worst
+
+
 def standing(data: dict, n_check: int = 2) -> str:
-    """'current' (same generator fingerprint), else 'verified' if today's expert regenerates the first `n_check`
-    episodes bit for bit, else 'stale' (the dataset no longer matches the code: regenerate it)."""
+    """'current' (same generator fingerprint); else 'verified' if today's expert regenerates the first `n_check`
+    episodes bit for bit, 'verified (within tolerance)' if within `REGENERATION_ATOL` (another CPU's libm), else
+    'stale' (the dataset no longer matches the code: regenerate it)."""
     if is_current(data):
         return "current"
+    worst = 0.0
     for e in episodes(data)[:n_check]:
         r = expert_episode(e["seed"], int(data["meta"].get("max_steps", 300)))
-        if not (np.array_equal(r["states"], e["states"]) and np.array_equal(r["actions"], e["actions"])):
+        worst = max(worst, regeneration_difference(r, e))
+        if worst > REGENERATION_ATOL:
             return "stale"
-    return "verified"
+    return "verified" if worst == 0.0 else "verified (within tolerance)"
 
 
 @dataclass(frozen=True)

@@ -28,9 +28,10 @@ import torch
 
 from ..diffusion import NoiseSchedule, ddim_timesteps, predict_x0, q_sample
 from ..experiments.artifacts import cached
-from ..experiments.canary import experiment as recorded_experiment, record as record_canary
+from ..experiments.canary import OK_STATUSES, experiment as recorded_experiment, record as record_canary
 from ..experiments.config import ExperimentConfig
-from ..experiments.recorded import status, write_provenance
+from ..experiments.machine import describe, same_arithmetic
+from ..experiments.recorded import read_provenance, status, write_provenance
 from ..kernels import matern_gram, time_grid
 from ..paths import repo_root, results_root
 from .evaluate import PushTEvalConfig, evaluate
@@ -284,9 +285,51 @@ def recorded_switch_study() -> dict | None:
     runs = [dict(r, max_reward=np.asarray(r["max_reward"], float)) for r in d["runs"]]
     pure = {a: np.asarray(v, float) for a, v in d["pure"].items()}
     standing = status(SWITCH_EXPERIMENT)
-    stale = now != d["weights"] or standing["status"] not in ("current", "verified", "verified (within 1e-5)")
+    stale = now != d["weights"] or standing["status"] not in OK_STATUSES
+    machine = (read_provenance(SWITCH_EXPERIMENT) or {}).get("machine")
     return {"runs": runs, "pure": pure, "config": cfg, "weights": d["weights"], "stale": stale,
-            "standing": standing, "profile": d["profile"]}
+            "standing": standing, "profile": d["profile"], "machine": machine}
+
+
+def agreement_with_recorded(live: dict, recorded: dict, level: float = 0.95) -> dict:
+    """Whether a live `switch_study` reproduces the recorded one (`recorded_switch_study`), at the level each holds.
+
+    Every switched sampler with the same order and switch step, and each pure arm, is matched. On the recording
+    machine (`experiments.machine.same_arithmetic`) the episodes must be the same, bit for bit. On another machine
+    a closed-loop rollout is chaotic: a last-bit difference in one action can move an episode's reward anywhere,
+    so episodes are not compared; the means are, as the claim is made: the paired difference of each matched
+    sampler (same seeds) must lie within its confidence interval at family-wise `level` over all matches
+    (Bonferroni: z = Phi^-1(1 - (1 - level) / (2 m)) for m matches). Returns 'agree', 'same_machine', 'n_matched',
+    'largest_episode_difference', 'largest_z' (|mean| / s.e.; 0 where both are 0), 'z_limit' and a one-line
+    'detail'."""
+    from scipy.stats import norm
+
+    if not 0 < level < 1:
+        raise ValueError(f"level = {level}; expected a number in (0, 1)")
+    pairs = [(r["max_reward"], q["max_reward"]) for r in live["runs"] for q in recorded["runs"]
+             if (r["order"], r["switch_t"]) == (q["order"], q["switch_t"])]
+    pairs += [(live["pure"][a], recorded["pure"][a]) for a in live["pure"] if a in recorded["pure"]]
+    same = same_arithmetic(recorded.get("machine"))
+    if not pairs:
+        return {"agree": False, "same_machine": same, "n_matched": 0, "largest_episode_difference": float("nan"),
+                "largest_z": float("nan"), "z_limit": float("nan"), "detail": "no matching sampler in both runs"}
+    dev = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in pairs)
+    z_limit = float(norm.ppf(1 - (1 - level) / (2 * len(pairs))))
+    zs = []
+    for a, b in pairs:
+        m, se = paired_difference(a, b)
+        zs.append(0.0 if m == 0 else (abs(m) / se if se > 0 else float("inf")))
+    z = max(zs)
+    if same:
+        agree = dev == 0.0
+        how = f"the recording machine: every episode must be the same; largest per-episode difference {dev:.2e}"
+    else:
+        agree = z <= z_limit
+        how = (f"another machine ({describe(recorded.get('machine'))} recorded it): episodes are chaotic and not "
+               f"compared (largest per-episode difference {dev:.2f}); largest |mean difference| / s.e. {z:.2f}, "
+               f"limit {z_limit:.2f} ({level:.0%} family-wise over {len(pairs)} samplers)")
+    return {"agree": agree, "same_machine": same, "n_matched": len(pairs), "largest_episode_difference": dev,
+            "largest_z": z, "z_limit": z_limit, "detail": f"{len(pairs)} samplers in both runs, on {how}"}
 
 
 def paired_difference(a, b) -> tuple[float, float]:

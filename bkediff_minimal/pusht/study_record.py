@@ -17,7 +17,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..claims import record_decisions
-from ..experiments.canary import experiment as recorded_experiment, record as record_canary
+from ..experiments.canary import OK_STATUSES, experiment as recorded_experiment, record as record_canary
 from ..experiments.recorded import read_provenance, status, write_provenance
 from ..paths import results_root
 from .jerk import action_jerk
@@ -137,7 +137,8 @@ def record_claims(study: dict, profile: str = "full") -> list[str]:
                                            f"finished (not run: {', '.join(missing_units(study))}).")
     cl = claims(study)
     record_decisions(cl, experiment=EXPERIMENT, profile=profile, recorded=True, note_suffix=suffix,
-                     produced_by=[record])
+                     produced_by=[record], config=(read_provenance(EXPERIMENT) or {}).get("config"),
+                     machine=(read_provenance(EXPERIMENT) or {}).get("machine"))  # where the numbers were computed
     return [c["id"] for c in cl]
 
 
@@ -169,7 +170,7 @@ def load_recorded() -> dict | None:
     s = json.loads(p.read_text())
     s["provenance"] = read_provenance(EXPERIMENT)
     s["standing"] = status(EXPERIMENT)
-    s["stale"] = s["standing"]["status"] not in ("current", "verified", "verified (within 1e-5)")
+    s["stale"] = s["standing"]["status"] not in OK_STATUSES
     s["curves"] = json.loads((results_root() / EXPERIMENT / "curves.json").read_text())
     s["episodes"] = dict(np.load(results_root() / EXPERIMENT / "episodes.npz"))
     wj = results_root() / EXPERIMENT / "weights" / "weights.json"

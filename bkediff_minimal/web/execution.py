@@ -31,6 +31,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any, Callable
 
+from ..claims.records import LOG_ENV, recording_profiles
 from ..errors import UserError, check_int, check_output_path
 from ..experiments.chapter import CORES_ENV
 from ..paths import repo_root, results_root
@@ -343,7 +344,8 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
                 if nxt == LAST:  # its key covers the records the chapters just wrote
                     keys[nxt] = execution_key(nxt, profile)["key"]
                 log(f"  {nxt} ..." + (f" (last measured: {expected[nxt]:.0f} s)" if nxt in expected else ""))
-                chapter_env = {**env, CORES_ENV: str(cores_dir / f"{nxt}.cores")}
+                chapter_env = {**env, CORES_ENV: str(cores_dir / f"{nxt}.cores"),
+                               LOG_ENV: str(cores_dir / f"{nxt}.claims")}  # the claim ids it records
                 running[pool.submit(_run_one, nxt, profile, chapter_env, timeout)] = nxt
             # a chapter holding several slots may give some back before it ends: look again every second
             poll = 1.0 if any(SLOTS.get(s, 1) > 1 for s in running.values()) else None
@@ -354,6 +356,9 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
                 done.add(stem)
                 entry = out["chapters"][stem]
                 entry["seconds"] = round(res["seconds"], 1)
+                log_file = cores_dir / f"{stem}.claims"
+                entry["claims"] = sorted(set(log_file.read_text().split())) if log_file.exists() else []
+                entry["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
                 if "error" in res:
                     entry["error"] = res["error"]
                     out["ok"] = False
@@ -363,6 +368,13 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
                        res["seconds"])
                 log(f"  {stem}: {res['seconds']:.0f} s")
     out["wall_s"] = round(time.perf_counter() - t_start, 1)
+    if profile in recording_profiles() and todo:  # this run wrote results/claims/<profile>/: say which run it was
+        from ..claims.run import write_run_provenance
+
+        ran = {s: e for s, e in out["chapters"].items() if not e.get("cached")}
+        write_run_provenance(profile, {s: e for s, e in ran.items() if e.get("claims") or "error" in e},
+                             f"make book (python -m bkediff_minimal execute --profile {profile} --jobs {jobs})",
+                             out["wall_s"], jobs, ok=out["ok"])
     return out
 
 
