@@ -46,7 +46,12 @@ def _report_args(p: argparse.ArgumentParser) -> None:
 def _report_run(args: argparse.Namespace) -> int:
     from . import report
 
-    print(report.render_markdown(args.profile) if args.markdown else report.render_text(args.profile))
+    rows = report.claims_table(args.profile)
+    print(report.render_markdown(args.profile, rows) if args.markdown else report.render_text(args.profile, rows))
+    bad = [r["source"] for r in rows if r["decided"] == report.UNREADABLE]
+    if bad:  # a reproduction check must not pass over a record it could not read
+        print(f"error: {len(bad)} claim record(s) unreadable ({'; '.join(bad)[:300]})", file=sys.stderr)
+        return 1
     return 0
 
 

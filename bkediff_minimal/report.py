@@ -86,6 +86,9 @@ def record(
                         produced_by=produced_by, experiment=experiment, profile=profile, recorded=recorded)
 
 
+UNREADABLE = "unreadable record"  # the status of a row whose record file cannot be read (the report exits 1)
+
+
 def _read_record(f: Path) -> dict | None:
     """A claim record as plain data (never imported or evaluated), or None with a one-line warning if unreadable."""
     try:
@@ -113,6 +116,8 @@ def _records(profile: str) -> dict[str, dict]:
             if rec is not None:
                 rec.update(mark, _path=str(f))
                 out.setdefault(rec["id"], {})[kind] = rec
+            else:  # never shown as another record of the same id: the row says the file is unreadable
+                out.setdefault(f.stem, {}).setdefault("unreadable", []).append(str(f))
 
     root = results_root()
     for exp in sorted(p for p in root.glob("*/claims") if p.is_dir() and p.parent.name != "claims"):
@@ -225,7 +230,13 @@ def claims_table(profile: str | None = None) -> list[dict]:
         r = recs.get(c.id, {})
         chosen = _choose(r, experiments)
         row = {"id": c.id, "claim": c.claim, "paper": c.paper_value, "chapter": CHAPTER_OF.get(c.id, "")}
-        if chosen is None:
+        if r.get("unreadable"):
+            files = ", ".join(r["unreadable"])
+            row.update(measured="—", run="—", status=UNREADABLE, decided=UNREADABLE, profile="—", seeds="—",
+                       note=f"{files}: not a readable claim record; restore it from git or re-run chapter "
+                            f"{CHAPTER_OF.get(c.id, '?')}", source=files, standing="—", commit="—", time="—",
+                       machine="—")
+        elif chosen is None:
             row.update(measured="—", run="—", status="not yet measured", decided="not yet measured",
                        note=f"to be measured in chapter {CHAPTER_OF.get(c.id, '?')}", profile="—", seeds="—",
                        source="—", standing="—", commit="—", time="—", machine="—")
@@ -259,19 +270,19 @@ def claims_table(profile: str | None = None) -> list[dict]:
     return rows
 
 
-def render_markdown(profile: str | None = None) -> str:
-    """The claims table as a Markdown table."""
+def render_markdown(profile: str | None = None, rows: list[dict] | None = None) -> str:
+    """The claims table (`rows`, default `claims_table(profile)`) as a Markdown table."""
     cols = ["id", "claim", "paper", "measured", "run", "status", "note"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for row in claims_table(profile):
+    for row in claims_table(profile) if rows is None else rows:
         lines.append("| " + " | ".join(str(row[c]).replace("|", "\\|") for c in cols) + " |")
     return "\n".join(lines)
 
 
-def render_text(profile: str | None = None) -> str:
-    """Plain-text report for the terminal."""
+def render_text(profile: str | None = None, rows: list[dict] | None = None) -> str:
+    """Plain-text report for the terminal (`rows`, default `claims_table(profile)`)."""
     out = []
-    for row in claims_table(profile):
+    for row in claims_table(profile) if rows is None else rows:
         out.append(f"{row['id']:>4}  {row['status']:<26} measured: {row['measured']}  (paper: {row['paper']})")
         out.append(f"      {row['claim']}")
         out.append(f"      run: {row['run']}; {row['note']}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -128,6 +129,9 @@ CLI_CASES = [
     ("dataset-workers-0", "pusht-dataset --workers 0 --out {tmp}/d.npz", E, 2, "--workers", ("{tmp}/d.npz",)),
     ("dataset-out-unwritable", "pusht-dataset --episodes 1 --out {f:afile}/d.npz", E, 2, "--out", ()),
     ("dataset-out-is-folder", "pusht-dataset --episodes 1 --out {tmp}", E, 2, "--out", ()),
+    # the shipped demonstrations are written only when named: no --out, or an empty one, is refused
+    ("dataset-out-missing", "pusht-dataset --episodes 1", E, 2, "--out", ()),
+    ("dataset-out-empty", "pusht-dataset --episodes 1 --out ''", E, 2, "--out", ()),
     # pusht-train: every argument, the dataset, outputs; stopped early without --save-partial
     ("train-arm-bogus", PT + " --arm bogus", E, 2, "--arm", OUT_T),
     ("train-alpha-2", PT + " --arm colored-mixed --alpha 2", E, 2, "--alpha", OUT_T),
@@ -225,7 +229,7 @@ def _run_row(case, root: Path, files: dict, base_env: dict, extra_args=()) -> di
     tmp = root / rid
     tmp.mkdir(parents=True, exist_ok=True)
     env = dict(base_env, **{k: _fill(v, tmp, files) for k, v in env_extra.items()})
-    cmd = [sys.executable, "-m", "bkediff_minimal", *_fill(argv, tmp, files).split(), *extra_args]
+    cmd = [sys.executable, "-m", "bkediff_minimal", *shlex.split(_fill(argv, tmp, files)), *extra_args]
     logs = root / f"{rid}.log"
     logs.mkdir(exist_ok=True)
     t0 = time.perf_counter()

@@ -170,3 +170,26 @@ def test_a_chapter_record_that_reads_a_recorded_experiment_takes_its_standing(mo
                         lambda name: {"status": "stale", "detail": "canary stage 'train' differs"})
     row = _row("M3", "book")
     assert row["standing"].startswith("stale: reads results/conwip_forecasters, which is stale")
+
+
+def test_an_unreadable_record_is_shown_as_such_and_the_report_exits_1(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    # the recorded book record of T4 is readable; the live one, the same id, is broken: the row says so and does
+    # not fall back on the other record
+    book, live = tmp_path / "results" / "claims" / "book", tmp_path / "artifacts" / "claims" / "book"
+    for d in (book, live):
+        d.mkdir(parents=True)
+    shutil.copy(REPO_RESULTS / "claims" / "book" / "T4.json", book / "T4.json")
+    (live / "T4.json").write_text("{ truncated")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("BKEDIFF_")}
+    env.update(BKEDIFF_ARTIFACTS=str(tmp_path / "artifacts"), BKEDIFF_RESULTS=str(tmp_path / "results"),
+               BKEDIFF_PROGRESS="0")
+    r = subprocess.run([sys.executable, "-m", "bkediff_minimal", "report", "--profile", "book"], env=env,
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 1, r.stdout + r.stderr
+    t4 = [ln for ln in r.stdout.splitlines() if ln.strip().startswith("T4 ")]
+    assert t4 and report.UNREADABLE in t4[0], t4
+    assert r.stderr.strip().splitlines()[-1].startswith("error: 1 claim record(s) unreadable")

@@ -9,6 +9,7 @@ import argparse
 import json
 
 from ..errors import UserError, check_int, check_output_path
+from ..paths import repo_root
 from .cli_checks import MAX_EPISODES, MAX_STEPS, MAX_WORKERS, PROFILES, check_eval_args
 
 
@@ -18,7 +19,9 @@ def _dataset_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--max-failures", type=int, default=None,
                    help="give up after this many failed expert episodes (default: max(20, episodes))")
-    p.add_argument("--out", default=None, help="output .npz (default: the shipped bkediff_minimal/pusht/data file)")
+    p.add_argument("--out", default=None, required=False,
+                   help="output .npz (required; to regenerate the shipped file, name it: "
+                        "bkediff_minimal/pusht/data/pusht_expert_demos.npz)")
 
 
 def _dataset_run(args: argparse.Namespace) -> int:
@@ -28,7 +31,10 @@ def _dataset_run(args: argparse.Namespace) -> int:
     steps = check_int("--max-steps", args.max_steps, 1, MAX_STEPS)
     workers = check_int("--workers", args.workers, 1, MAX_WORKERS)
     fails = None if args.max_failures is None else check_int("--max-failures", args.max_failures, 0, 10 * MAX_EPISODES)
-    path = check_output_path("--out", args.out or dataset.DEFAULT_PATH)
+    if args.out is None:  # the shipped file is overwritten only when named
+        raise UserError("no output file given", "--out", "(none)",
+                        f"a .npz path; the shipped file is {dataset.DEFAULT_PATH.relative_to(repo_root())}")
+    path = check_output_path("--out", args.out)
     data = dataset.generate(n_episodes=n, max_steps=steps, n_workers=workers, path=path, max_failures=fails)
     s = dataset.summary(data)
     print(f"wrote {path}: {s.n_episodes} episodes, {s.n_steps} steps, mean length {s.mean_length:.1f}; "

@@ -16,7 +16,8 @@ Only successful episodes (coverage > 0.95 within 300 steps) are kept. Demonstrat
 ``DEMO_SEED_START = 0`` and are tried in order until enough episodes succeeded; they are disjoint from the
 evaluation seeds (``evaluate.EVAL_SEED_START = 100000``, Diffusion Policy's test seeds).
 
-Regenerate the shipped file with ``python -m bkediff_minimal pusht-dataset`` (parallel on 2 cores).
+Regenerate the shipped file with ``python -m bkediff_minimal pusht-dataset --out
+bkediff_minimal/pusht/data/pusht_expert_demos.npz`` (parallel on 2 cores; without ``--out`` nothing is written).
 """
 from __future__ import annotations
 

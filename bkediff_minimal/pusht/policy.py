@@ -146,15 +146,16 @@ class DiffusionPolicy(nn.Module):
         B = obs.shape[0]
         shape = (B, self.spec.pred_horizon, ACTION_DIM)
         model = self.sampling_eps
+        clip = self.spec.clip_sample or None  # 0 means not clipped (the samplers' None), never clamp(-0, 0)
         was_training = self.training
         self.eval()
         try:
             if sampler == "ddpm" and n_inf == self.spec.num_train_timesteps:
                 out = ddpm_sample(model, shape, self.noise, self.schedule, cond=obs_n, generator=generator,
-                                  clip_sample=self.spec.clip_sample, return_chain=return_chain)
+                                  clip_sample=clip, return_chain=return_chain)
             else:  # DDIM (also when a DDPM policy is asked for fewer steps)
                 out = ddim_sample(model, shape, self.noise, self.schedule, cond=obs_n, generator=generator,
-                                  num_inference_steps=n_inf, eta=self.spec.ddim_eta, clip_sample=self.spec.clip_sample,
+                                  num_inference_steps=n_inf, eta=self.spec.ddim_eta, clip_sample=clip,
                                   return_chain=return_chain)
         finally:
             self.train(was_training)

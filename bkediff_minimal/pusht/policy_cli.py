@@ -325,7 +325,12 @@ def _study_run(args: argparse.Namespace) -> int:
     if args.compare_recorded:
         from .study_record import compare_recorded, format_comparison
 
+        if not root.is_dir():  # a mistyped folder must not pass a reproduction check
+            raise UserError("no such work folder", "--root", str(root), "the folder a pusht-study run trained in")
         rows = compare_recorded(cfg, root)
+        if not rows:
+            raise UserError("no unit of the recorded study was trained in this folder, so nothing was compared",
+                            "--root", str(root), "a work folder holding at least one unit of the recorded plan")
         print(format_comparison(rows))
         return 0 if all(r["identical"] for r in rows) else 1
     if args.status:

@@ -28,7 +28,7 @@ class PolicySpec:
     sampler : 'ddpm' (all training steps) or 'ddim' with `num_inference_steps` and `ddim_eta` (0: deterministic,
         the reverse noise enters only through x_T; 1: DDPM's posterior variance on the strided steps, a stochastic
         sampler that draws the arm's reverse noise at every step, substitution III at a tenth of DDPM's cost).
-    clip_sample : x0_hat is clipped to [-clip_sample, clip_sample] in every reverse step (DP: 1.0).
+    clip_sample : x0_hat is clipped to [-clip_sample, clip_sample] in every reverse step (DP: 1.0; 0: not clipped).
     prediction : 'eta' (default, the paper's literal parameterization: the network outputs the noise eta_hat) or
         'xi' (the network outputs a white xi_hat and eta_hat = L xi_hat, a fixed linear output layer). By the
         whitening identity ||L^{-1}(eta_hat - eta)||^2 = ||xi_hat - xi||^2 (eta = L xi), the Cameron-Martin loss
@@ -56,7 +56,29 @@ class PolicySpec:
     meta: dict = field(default_factory=dict)  # free plain data (e.g. the training config)
 
     def __post_init__(self):
+        if isinstance(self.down_dims, (str, bytes)) or not hasattr(self.down_dims, "__iter__"):
+            raise ValueError(f"down_dims must be a list of channel widths, got {self.down_dims!r}")
         object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
+        # sizes bounded so that a spec from a file cannot ask a 2-core machine for more memory than it has
+        for name, lo, hi in (("obs_horizon", 1, 64), ("pred_horizon", 1, 256), ("action_horizon", 1, 256),
+                             ("diffusion_step_embed_dim", 1, 4096), ("kernel_size", 1, 15),
+                             ("num_train_timesteps", 1, 10_000), ("num_inference_steps", 1, 10_000)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        if not 1 <= len(self.down_dims) <= 6 or not all(1 <= d <= 4096 for d in self.down_dims):
+            raise ValueError(f"down_dims must be 1 to 6 widths in [1, 4096], got {list(self.down_dims)}")
+        if self.kernel_size % 2 == 0:
+            raise ValueError(f"kernel_size must be odd (the convolutions keep the horizon), got {self.kernel_size}")
+        for name in ("length_scale", "variance", "nu"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < float("inf"):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        # x0_hat is clipped to [-clip_sample, clip_sample] (0: not clipped): a negative bound would pin every
+        # chunk to it, and NaN would pass every comparison
+        c = self.clip_sample
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not 0 <= c <= float("inf"):
+            raise ValueError(f"clip_sample must be a number in [0, inf] (0: no clipping), got {c!r}")
         if self.noise not in NOISE_KINDS:
             raise ValueError(f"noise must be one of {NOISE_KINDS}, got {self.noise!r}")
         if self.prediction not in PREDICTIONS:

@@ -17,6 +17,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..claims import record_decisions
+from ..experiments.artifacts import read_state_file
 from ..experiments.canary import OK_STATUSES, experiment as recorded_experiment, record as record_canary
 from ..experiments.recorded import read_provenance, status, write_provenance
 from ..paths import results_root
@@ -238,8 +239,6 @@ def compare_recorded(cfg: PushTStudyConfig, root: str | Path | None = None) -> l
     finished unit of the per-episode max reward of every sampler and of the per-episode residuals (rounded first
     to the precision the record keeps them at, float32). 'identical' is True when every difference is exactly 0.
     """
-    import torch
-
     rec = load_recorded()
     if rec is None:
         raise FileNotFoundError(f"no recorded study under {results_root() / EXPERIMENT}")
@@ -256,7 +255,8 @@ def compare_recorded(cfg: PushTStudyConfig, root: str | Path | None = None) -> l
         if (work / "train.json").exists():
             hist, state = json.loads((work / "train.json").read_text())["history"], "trained"
         elif (work / "ckpt.pt").exists():
-            hist, state = torch.load(work / "ckpt.pt", weights_only=False)["history"], "training"
+            # a work folder is what machines share: read as tensors and plain data only, never unpickled code
+            hist, state = read_state_file(work / "ckpt.pt")["history"], "training"
         else:
             continue
         n = len(hist["step"])

@@ -1,0 +1,107 @@
+"""Files a user or another machine can write are read as data, never as code; shipped files are written only when
+named; a spec is range-checked where it is parsed; a reproduction check cannot pass over nothing."""
+from __future__ import annotations
+
+import os
+import pickle
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_no_torch_load_that_can_unpickle_code():
+    bad = []
+    for f in [*(REPO / "bkediff_minimal").rglob("*.py"), *(REPO / "benchmarks").rglob("*.py")]:
+        for i, line in enumerate(f.read_text().splitlines(), 1):
+            if re.search(r"torch\.load\(", line) and "weights_only=True" not in line:
+                bad.append(f"{f.relative_to(REPO)}:{i}: {line.strip()}")
+            if "weights_only=False" in line:
+                bad.append(f"{f.relative_to(REPO)}:{i}: {line.strip()}")
+    assert not bad, "\n".join(bad)
+
+
+class _Payload:
+    """Unpickling this leaves a marker file: what a crafted checkpoint would do."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+def test_a_crafted_checkpoint_in_a_study_folder_is_refused_not_run(tmp_path, monkeypatch):
+    import torch
+
+    from bkediff_minimal.experiments.artifacts import CorruptFileError
+    from bkediff_minimal.pusht.study import PushTStudyConfig
+    from bkediff_minimal.pusht.study_record import compare_recorded, load_recorded
+
+    monkeypatch.setenv("BKEDIFF_RESULTS", str(REPO / "results"))  # the committed study (read only)
+    rec = load_recorded()
+    name = rec["units"][0]["name"]
+    marker = tmp_path / "ran"
+    (tmp_path / name).mkdir()
+    torch.save({"history": {"step": [1]}, "x": _Payload(marker)}, tmp_path / name / "ckpt.pt")
+    with pytest.raises(CorruptFileError, match="ckpt.pt"):
+        compare_recorded(PushTStudyConfig.for_profile("full"), tmp_path)
+    assert not marker.exists()
+    # the same with plain pickle bytes where a torch file belongs
+    (tmp_path / name / "ckpt.pt").write_bytes(pickle.dumps(_Payload(marker)))
+    with pytest.raises(CorruptFileError):
+        compare_recorded(PushTStudyConfig.for_profile("full"), tmp_path)
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("field, value", [("clip_sample", -1), ("clip_sample", float("nan")),
+                                          ("pred_horizon", 10 ** 6), ("down_dims", "abc"), ("down_dims", [8] * 9),
+                                          ("down_dims", [10 ** 6]), ("kernel_size", 4), ("length_scale", 0.0),
+                                          ("num_train_timesteps", 10 ** 7), ("obs_horizon", True)])
+def test_policy_spec_fields_are_range_checked(field, value):
+    from bkediff_minimal.pusht.spec import PolicySpec
+
+    with pytest.raises(ValueError, match=field):
+        PolicySpec(**{field: value})
+
+
+def test_policy_spec_accepts_every_shipped_policy_and_no_clipping():
+    from bkediff_minimal.pusht.policy import DiffusionPolicy
+    from bkediff_minimal.pusht.spec import PolicySpec
+
+    assert PolicySpec(clip_sample=float("inf")).clip_sample == float("inf")
+    assert PolicySpec(clip_sample=0).clip_sample == 0  # not clipped
+    for f in sorted((REPO / "results" / "pusht" / "weights").glob("*.pt")):
+        DiffusionPolicy.load(f)
+
+
+def _cli(*args, cwd):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("BKEDIFF_")}
+    env.update(BKEDIFF_ARTIFACTS=str(Path(cwd) / "artifacts"), BKEDIFF_PROGRESS="0")
+    return subprocess.run([sys.executable, "-m", "bkediff_minimal", *args], env=env, cwd=cwd, capture_output=True,
+                          text=True, timeout=120)
+
+
+@pytest.mark.parametrize("make", ["missing", "empty"])
+def test_compare_recorded_on_a_missing_or_empty_root_fails(tmp_path, make):
+    root = tmp_path / "study"
+    if make == "empty":
+        root.mkdir()
+    r = _cli("pusht-study", "--profile", "full", "--compare-recorded", "--root", str(root), cwd=tmp_path)
+    assert r.returncode == 2, r.stdout + r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--root" in lines[0], r.stderr
+
+
+def test_the_shipped_dataset_is_not_written_without_naming_it(tmp_path):
+    from bkediff_minimal.pusht.dataset import DEFAULT_PATH
+
+    before = DEFAULT_PATH.read_bytes()
+    for args in ((), ("--out", "")):
+        r = _cli("pusht-dataset", "--episodes", "1", *args, cwd=tmp_path)
+        assert r.returncode == 2 and "--out" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert DEFAULT_PATH.read_bytes() == before
