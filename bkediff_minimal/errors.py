@@ -26,7 +26,26 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterable
 
-_NO_VALUE = object()
+
+class _NoValue:
+    """The "no value given" marker: one instance, kept as that instance through pickling (a worker's error
+    re-raised in the parent must still know it had no value, not show ``<object object at 0x...>``)."""
+
+    _instance = None
+
+    def __new__(cls):
+        if cls._instance is None:
+            cls._instance = super().__new__(cls)
+        return cls._instance
+
+    def __reduce__(self):
+        return (_NoValue, ())
+
+    def __repr__(self) -> str:
+        return "<no value>"
+
+
+_NO_VALUE = _NoValue()
 
 
 def show_value(v: Any) -> str:

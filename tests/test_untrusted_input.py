@@ -105,3 +105,21 @@ def test_the_shipped_dataset_is_not_written_without_naming_it(tmp_path):
         r = _cli("pusht-dataset", "--episodes", "1", *args, cwd=tmp_path)
         assert r.returncode == 2 and "--out" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert DEFAULT_PATH.read_bytes() == before
+
+
+@pytest.mark.parametrize("text", ["this is not a policy", "hello", "plain", "(((("])
+def test_a_text_file_where_weights_belong_is_refused_in_one_line(tmp_path, text):
+    from bkediff_minimal.experiments.artifacts import Checkpointer, CorruptFileError, read_state_file
+
+    f = tmp_path / "ckpt.pt"
+    f.write_text(text)
+    with pytest.raises(CorruptFileError, match="not a readable torch weights file"):
+        read_state_file(f)
+    assert Checkpointer(tmp_path).load() == (0, None)  # a checkpoint like it: training starts from scratch
+
+
+def test_an_error_from_a_worker_keeps_its_no_value_marker():
+    from bkediff_minimal.errors import UserError
+
+    e = pickle.loads(pickle.dumps(UserError("the sampled actions are not finite", "policy weights", expected="x")))
+    assert str(e) == "the sampled actions are not finite (policy weights; expected x)" and "object at" not in str(e)

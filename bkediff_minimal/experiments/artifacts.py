@@ -246,7 +246,10 @@ def read_state_file(path: str | os.PathLike) -> Any:
         raise FileNotFoundError(f"checkpoint path={str(path)!r} does not exist")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError, OSError) as e:
+    # torch's weights-only unpickler fails in many ways on a file that only looks like a pickle (a text file whose
+    # first byte is an opcode: IndexError, KeyError, TypeError): each is this one-line refusal
+    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError, OSError, IndexError,
+            KeyError, TypeError, AttributeError) as e:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
         raise CorruptFileError(f"path={str(path)!r} is not a readable torch weights file (truncated, or not one: "
                                f"{first})") from None
