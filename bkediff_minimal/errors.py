@@ -251,6 +251,13 @@ def check_output_path(name: str, path: str | os.PathLike, *, directory: bool = F
     except OSError as e:
         raise OutputPathError(f"cannot write in {str(anc)!r} ({e.strerror or type(e).__name__})", name, str(path),
                               expected) from None
+    if not directory and p.is_file():  # the file itself: read-only or immutable shows when opened to append
+        try:
+            with open(p, "ab"):
+                pass
+        except OSError as e:
+            raise OutputPathError(f"the existing file cannot be replaced ({e.strerror or type(e).__name__})", name,
+                                  str(path), expected) from None
     return p
 
 

@@ -85,6 +85,21 @@ def _make_files(root: Path) -> dict[str, Path]:
     (w / "colored-cm.pt").write_bytes(cm[: len(cm) // 2])
     _tiny_policy(w / "colored-mse.pt")
     (root / "results_empty").mkdir()
+    # where weights belong: a text file starting with a pickle opcode; a policy whose spec_json is a string
+    (root / "text.pt").write_text("this is not a policy")
+    f["text_pt"] = root / "text.pt"
+    sd = torch.load(f["policy"], weights_only=True)
+    torch.save({**sd, "spec_json": "not the spec's bytes"}, root / "strspec.pt")
+    f["strspec"] = root / "strspec.pt"
+    # demonstrations with NaN states, and with episode_ends that go down
+    bad = dict(d, states=d["states"].copy())
+    bad["states"][3, 1] = np.nan
+    np.savez(root / "nan_demos.npz", **bad, meta=np.array(json.dumps({"synthetic": True})))
+    f["nan_demos"] = root / "nan_demos.npz"
+    ends = d["episode_ends"].copy()
+    ends[[0, 1]] = ends[[1, 0]]
+    np.savez(root / "ends_demos.npz", **dict(d, episode_ends=ends), meta=np.array(json.dumps({"synthetic": True})))
+    f["ends_demos"] = root / "ends_demos.npz"
     return f
 
 
@@ -212,6 +227,16 @@ CLI_CASES = [
     ("canary-record-bogus", "canary --record bogus", E, 2, "--record", ()),
     ("canary-tree-without-record", "canary --tree {tmp}", E, 2, "--tree", ()),
     ("command-unknown", "no-such-command", E, 2, "no-such-command", ()),
+    # findings of the December 2026 bad-input review (shared/reviews/bad_input_2026-12.md), one row each
+    ("eval-policy-text-file", PE + " --policy {f:text_pt}", E, 2, "--policy", ("{tmp}/s.json",)),
+    ("eval-policy-spec-a-string", PE + " --policy {f:strspec}", E, 2, "--policy", ("{tmp}/s.json",)),
+    ("train-device-bogus", PT + " --device bogus", E, 2, "--device", OUT_T),
+    ("train-device-cpu-x", PT + " --device cpu:x", E, 2, "--device", OUT_T),
+    ("train-dataset-nan-states", PT.replace("{f:demos}", "{f:nan_demos}"), E, 2, "--dataset", OUT_T),
+    ("train-dataset-ends-down", PT.replace("{f:demos}", "{f:ends_demos}"), E, 2, "--dataset", OUT_T),
+    ("study-gpus-negative", "pusht-study --profile ci --gpus -1 --root {tmp}/study", E, 2, "--gpus", ()),
+    ("study-compare-missing-root", "pusht-study --profile full --compare-recorded --root {tmp}/nothing", E, 2,
+     "--root", ()),
 ]
 
 
@@ -276,6 +301,8 @@ def test_command_refuses_bad_input(table, case):
     assert r["rc"] == code, f"{rid}: exit {r['rc']}, expected {code}; stderr: {r['stderr'][-800:]}"
     assert "Traceback" not in r["stderr"] + r["stdout"], f"{rid}: a traceback\n{r['stderr'][-2000:]}"
     assert len(lines) == 1 and lines[0].startswith("error: "), f"{rid}: not one error line: {lines[:5]}"
+    if code == 2:  # a refusal comes before any work, so before the config printout (exit 3: stopped during work)
+        assert not r["stdout"].strip(), f"{rid}: printed before refusing: {r['stdout'][:300]}"
     assert names in lines[0], f"{rid}: the message does not name {names!r}: {lines[0]}"
     for p in leftovers:
         assert not Path(_fill(p, r["tmp"], table["_files"])).exists(), f"{rid}: left {p} behind"

@@ -37,9 +37,9 @@ def _abar(u: float) -> float:
     return math.cos((u + 0.008) / 1.008 * math.pi / 2) ** 2  # diffusers' alpha_bar_fn for "cosine"
 
 
-def _ddpm(clip: bool) -> DDPMScheduler:
+def _ddpm(clip: bool, variance: str = "fixed_small") -> DDPMScheduler:
     s = DDPMScheduler(num_train_timesteps=N, beta_schedule="squaredcos_cap_v2", clip_sample=clip,
-                      prediction_type="epsilon", variance_type="fixed_small")
+                      prediction_type="epsilon", variance_type=variance)
     s.set_timesteps(N)
     return _float64(s)
 
@@ -91,12 +91,14 @@ def test_one_ddpm_step_matches_diffusers(t, clip):
     _close(mu + var**0.5 * z if t > 0 else mu, out.prev_sample)
 
 
-def test_ddpm_chain_matches_the_diffusers_loop():
-    """`ddpm_sample` with white noise against the diffusers loop: same x_T, eps model and noise generator."""
-    sch, ref = NoiseSchedule(N), _ddpm(True)
+@pytest.mark.parametrize("variance", ["fixed_small", "fixed_large"])
+def test_ddpm_chain_matches_the_diffusers_loop(variance):
+    """`ddpm_sample` with white noise against the diffusers loop: same x_T, eps model and noise generator, for
+    both of DDPM's reverse variances (diffusers' ``variance_type``)."""
+    sch, ref = NoiseSchedule(N), _ddpm(True, variance)
     x_T = torch.randn(SHAPE, generator=torch.Generator().manual_seed(0), dtype=F64)
     ours = ddpm_sample(_eps_model, SHAPE, WhiteNoise(16, dtype=F64), sch, x_T=x_T, clip_sample=1.0, dtype=F64,
-                       generator=torch.Generator().manual_seed(7))
+                       generator=torch.Generator().manual_seed(7), variance=variance)
     g, x = torch.Generator().manual_seed(7), x_T.clone()
     for t in ref.timesteps:
         x = ref.step(_eps_model(x, torch.full((SHAPE[0],), int(t))), int(t), x, generator=g).prev_sample
@@ -126,3 +128,13 @@ def test_ddim_step_and_chain_match_diffusers(eta):
     for t in ref.timesteps:
         x = ref.step(_eps_model(x, torch.full((SHAPE[0],), int(t))), int(t), x, eta=eta, generator=g).prev_sample
     _close(ours, x)
+
+
+@pytest.mark.parametrize("t", [99, 40, 1])
+def test_the_two_reverse_variances_are_diffusers_fixed_small_and_fixed_large(t):
+    sch = NoiseSchedule(N)
+    for kind in ("fixed_small", "fixed_large"):
+        ref = _ddpm(False, kind)
+        assert float(sch.reverse_variance(kind)[t]) == pytest.approx(float(ref._get_variance(t)), rel=1e-9)
+    with pytest.raises(ValueError, match="variance"):
+        sch.reverse_variance("learned")

@@ -178,3 +178,34 @@ def test_mixture_denoiser_reduces_to_gaussian():
     x = torch.randn(5, t_p, d, dtype=torch.float64)
     t = torch.tensor([0, 10, 50, 90, 99])
     assert torch.allclose(g(x, t), m(x, t), atol=1e-10)
+
+
+@pytest.mark.parametrize("variance, last", [("fixed_large", False), ("fixed_large", True), ("fixed_small", True)])
+def test_monte_carlo_ddpm_matches_the_exact_recursion_for_each_reverse_variance(variance, last):
+    torch.manual_seed(1)
+    t_p, d, n = 4, 1, 10_000
+    noise, sch = ColoredNoise(t_p), NoiseSchedule()
+    den = GaussianDenoiser(data_cov(t_p, d), noise, sch, d=d)
+    eps = lambda x, t, c: den(x.double(), t).float()
+    x = ddpm_sample(eps, (n, t_p, d), noise, sch, variance=variance, noise_at_last_step=last).double().reshape(n, -1)
+    P = exact_output_covariance("ddpm", den, sch, variance=variance, noise_at_last_step=last)
+    se = (torch.diagonal(P)[:, None] * torch.diagonal(P)[None, :] + P**2).sqrt() / math.sqrt(n)
+    assert torch.all((torch.cov(x.T) - P).abs() < 5 * se + 1e-3)
+
+
+def test_beta_t_is_the_exact_reverse_variance_when_the_data_law_is_the_noise_law():
+    """x_0 ~ N(0, C): the forward chain is stationary and its reverse step is N(sqrt(alpha_t) x_t, beta_t C), so
+    DDPM with the exact denoiser and beta_t (noise at every step, the last included) returns C exactly; the
+    posterior variance beta_tilde_t < beta_t returns too little variance, at every number of steps."""
+    t_p = 8
+    noise = ColoredNoise(t_p)
+    C = full_covariance(noise, 1)
+    for N in (25, 100, 400):
+        sch = NoiseSchedule(N)
+        den = GaussianDenoiser(C, noise, sch, d=1)
+        large = exact_output_covariance("ddpm", den, sch, variance="fixed_large", noise_at_last_step=True)
+        assert torch.allclose(large, C, rtol=0, atol=1e-10 * float(C.abs().max()))
+        small = exact_output_covariance("ddpm", den, sch)
+        assert float(torch.trace(small)) < 0.99 * float(torch.trace(C))
+    with pytest.raises(ValueError, match="variance"):
+        ddpm_sample(lambda x, t, c: x, (1, t_p, 1), noise, NoiseSchedule(10), variance="bogus")

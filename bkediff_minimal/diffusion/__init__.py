@@ -30,11 +30,11 @@ from __future__ import annotations
 from .forward import posterior, predict_x0, q_sample
 from .gaussian import GaussianDenoiser, GaussianMixtureDenoiser, exact_output_covariance, full_covariance
 from .samplers import EpsModel, algorithm1_sample, ddim_sample, ddim_timesteps, ddpm_sample
-from .schedule import NoiseSchedule, schedule_at
+from .schedule import REVERSE_VARIANCES, NoiseSchedule, schedule_at
 from .theorem1 import excess_cm_loss, gaussian_kl, gaussian_tv, irreducible_cm_loss
 
 __all__ = [
-    "EpsModel", "GaussianDenoiser", "GaussianMixtureDenoiser", "NoiseSchedule", "algorithm1_sample", "ddim_sample",
-    "ddim_timesteps", "ddpm_sample", "exact_output_covariance", "excess_cm_loss", "full_covariance", "gaussian_kl",
-    "gaussian_tv", "irreducible_cm_loss", "posterior", "predict_x0", "q_sample", "schedule_at",
+    "algorithm1_sample", "ddim_sample", "ddim_timesteps", "ddpm_sample", "EpsModel", "exact_output_covariance",
+    "excess_cm_loss", "full_covariance", "gaussian_kl", "gaussian_tv", "GaussianDenoiser", "GaussianMixtureDenoiser",
+    "irreducible_cm_loss", "NoiseSchedule", "posterior", "predict_x0", "q_sample", "REVERSE_VARIANCES", "schedule_at",
 ]

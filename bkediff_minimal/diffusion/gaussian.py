@@ -129,13 +129,15 @@ class GaussianMixtureDenoiser:
 
 def exact_output_covariance(method: str, denoiser: GaussianDenoiser, schedule: NoiseSchedule,
                             reverse_noise: GaussianNoise | None = None, num_inference_steps: int = 10,
-                            ddim_eta: float = 0.0, spacing: str = "leading", gain_scale: float = 1.0) -> torch.Tensor:
+                            ddim_eta: float = 0.0, spacing: str = "leading", gain_scale: float = 1.0,
+                            variance: str = "fixed_small", noise_at_last_step: bool = False) -> torch.Tensor:
     """Exact covariance of the sampler's output when driven by the (unperturbed) Gaussian denoiser.
 
     Every step is linear, x_prev = A x + w with w ~ N(0, Q), so P_prev = A P A^T + Q from P = Cn at the start.
     `method` in {'ddpm', 'ddim', 'algorithm1'}; no clipping. A second method (besides Monte Carlo) for the tests
     and the book's comparison of Algorithm 1 with the posterior. ``gain_scale`` != 1 drives the sampler with the
-    linearly perturbed denoiser eta = gain_scale * eta_hat (its excess loss is `excess_cm_loss`).
+    linearly perturbed denoiser eta = gain_scale * eta_hat (its excess loss is `excess_cm_loss`). For 'ddpm',
+    `variance` and `noise_at_last_step` are those of `samplers.ddpm_sample` (beta_tilde_t or beta_t per step).
     """
     if denoiser.perturb:
         raise ValueError("exact_output_covariance needs an unperturbed (linear) GaussianDenoiser")
@@ -149,6 +151,7 @@ def exact_output_covariance(method: str, denoiser: GaussianDenoiser, schedule: N
     def gain(t):  # eps_hat = G x at step t
         return gain_scale * denoiser._gain(ab[t].view(1))[0]
 
+    sigma2 = schedule.reverse_variance(variance)
     if method in ("ddpm", "algorithm1"):
         for t in range(schedule.num_train_timesteps - 1, -1, -1):
             G, a = gain(t), float(ab[t])
@@ -156,7 +159,7 @@ def exact_output_covariance(method: str, denoiser: GaussianDenoiser, schedule: N
             if method == "ddpm":
                 X0 = (I - math.sqrt(1 - a) * G) / math.sqrt(a)
                 A = float(schedule.posterior_coef_x0[t]) * X0 + float(schedule.posterior_coef_xt[t]) * I
-                Q = float(schedule.posterior_variance[t]) * Cr if t > 0 else 0 * Cr
+                Q = float(sigma2[t]) * Cr if t > 0 or noise_at_last_step else 0 * Cr
             else:
                 A = (I - math.sqrt(1 - a) * G) / math.sqrt(a_prev)
                 Q = (1 - a_prev) * Cr if t > 0 else 0 * Cr

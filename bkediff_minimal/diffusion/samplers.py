@@ -44,16 +44,20 @@ def ddpm_sample(eps_model: EpsModel, shape: Sequence[int], noise: GaussianNoise,
                 cond: torch.Tensor | None = None, generator: torch.Generator | None = None,
                 clip_sample: float | None = None, reverse_noise: GaussianNoise | None = None,
                 return_chain: bool = False, x_T: torch.Tensor | None = None,
-                dtype: torch.dtype = torch.float32) -> SamplerOutput:
-    """Ancestral DDPM sampling with colored noise: x_{t-1} = mu_tilde(x_t, x0_hat) + sqrt(beta_tilde) L z.
+                dtype: torch.dtype = torch.float32, variance: str = "fixed_small",
+                noise_at_last_step: bool = False) -> SamplerOutput:
+    """Ancestral DDPM sampling with colored noise: x_{t-1} = mu_tilde(x_t, x0_hat) + sigma_t L z.
 
-    Starts at x_{N-1} ~ N(0, C) and runs all N steps (t = N-1..0; no noise is added at t = 0). `reverse_noise`
+    sigma_t^2 is `variance` (`NoiseSchedule.reverse_variance`): 'fixed_small', the posterior variance
+    beta_tilde_t (diffusers' default), or 'fixed_large', beta_t. Starts at x_{N-1} ~ N(0, C) and runs all N steps
+    (t = N-1..0); no noise is added at t = 0 unless `noise_at_last_step` (diffusers adds none). `reverse_noise`
     (default `noise`) is the reverse-time noise: substitution III is reverse_noise = noise. `clip_sample` clips
     x0_hat to [-c, c] (Diffusion Policy uses 1.0 on normalized actions). With ``return_chain`` also returns
     ``{'x0_hat': (N, B, t_p, d), 'x': (N+1, B, t_p, d), 't': (N,)}``: the predicted clean sample at each step (for
     the inter-step drift) and the states x_{N-1}, ..., x_0.
     """
     rev = noise if reverse_noise is None else reverse_noise
+    sigma2 = schedule.reverse_variance(variance)  # checked before the chain starts
     x = _start(shape, noise, generator, dtype, x_T)
     B = x.shape[0]
     x0s, xs, ts = [], [x], []
@@ -61,8 +65,9 @@ def ddpm_sample(eps_model: EpsModel, shape: Sequence[int], noise: GaussianNoise,
         tt = _steps(B, t, x.device)
         eps = eps_model(x, tt, cond).to(dtype)
         x0 = _clip(predict_x0(x, eps, t, schedule), clip_sample)
-        mu, var = posterior(x, x0, t, schedule)
-        x = mu + var**0.5 * rev.sample(x.shape, generator=generator).to(dtype) if t > 0 else mu
+        mu, _ = posterior(x, x0, t, schedule)
+        noisy = t > 0 or noise_at_last_step
+        x = mu + float(sigma2[t]) ** 0.5 * rev.sample(x.shape, generator=generator).to(dtype) if noisy else mu
         x0s.append(x0), xs.append(x), ts.append(t)
     if return_chain:
         return x, {"x0_hat": torch.stack(x0s), "x": torch.stack(xs), "t": torch.tensor(ts)}

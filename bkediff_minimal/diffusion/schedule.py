@@ -12,6 +12,9 @@ import math
 import numpy as np
 import torch
 
+# The reverse variances of `NoiseSchedule.reverse_variance`, named as diffusers' DDPMScheduler names them.
+REVERSE_VARIANCES = ("fixed_small", "fixed_large")
+
 
 class NoiseSchedule:
     """Discrete variance schedule beta_0..beta_{N-1}, with alphas, cumulative products and OU times (float64).
@@ -45,6 +48,14 @@ class NoiseSchedule:
         self.posterior_coef_x0 = self.alphas_cumprod_prev.sqrt() * self.betas / (1 - self.alphas_cumprod)
         self.posterior_coef_xt = self.alphas.sqrt() * (1 - self.alphas_cumprod_prev) / (1 - self.alphas_cumprod)
         self.s = -torch.log(self.alphas_cumprod)  # OU time of each step: abar_t = exp(-s_t)
+
+    def reverse_variance(self, kind: str = "fixed_small") -> torch.Tensor:
+        """The variance of each reverse step, the two standard choices of DDPM (Ho et al. 2020, sec. 3.2):
+        'fixed_small', the posterior variance beta_tilde_t (exact when x_0 is a point; diffusers' default) or
+        'fixed_large', beta_t (exact for each mode whose data variance equals the noise's, x_0 ~ N(0, C))."""
+        if kind not in REVERSE_VARIANCES:
+            raise ValueError(f"variance must be one of {REVERSE_VARIANCES}, got {kind!r}")
+        return self.posterior_variance if kind == "fixed_small" else self.betas
 
     def __len__(self) -> int:
         return self.num_train_timesteps

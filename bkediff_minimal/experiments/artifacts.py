@@ -37,6 +37,43 @@ class CorruptFileError(ValueError):
     """A cache entry, checkpoint or weight file that exists but cannot be read (truncated, not the format)."""
 
 
+def read_json_file(path: str | os.PathLike, expected: str = "a JSON file written by this package") -> Any:
+    """The JSON in `path` (a record, a summary, a unit's results), or a one-line `InputFileError` that names the
+    file: missing, unreadable, or not JSON (truncated). Plain data only: nothing in it is imported or run."""
+    from ..errors import InputFileError
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputFileError("file not found", "file", str(path), expected) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputFileError(f"cannot read the file ({getattr(e, 'strerror', None) or type(e).__name__})", "file",
+                             str(path), expected) from None
+    except ValueError as e:
+        raise InputFileError(f"not readable JSON ({str(e)[:80]})", "file", str(path), expected) from None
+
+
+def read_arrays(path: str | os.PathLike, expected: str = "an .npz of arrays written by this package") -> dict:
+    """Every array of the .npz `path`, read now (``allow_pickle=False``: an object array, which could carry
+    code, is refused), or a one-line `InputFileError` naming the file (missing, truncated, random bytes)."""
+    from ..errors import InputFileError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError("file not found", "file", str(path), expected)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except ValueError as e:
+        what = "holds object arrays (pickled data), which are never loaded" if "pickle" in str(e) else \
+            f"not readable ({str(e)[:80]})"
+        raise InputFileError(what, "file", str(path), expected) from None
+    except (OSError, EOFError, zipfile.BadZipFile, KeyError, AttributeError) as e:
+        raise InputFileError(f"not a readable .npz (truncated, or not one: {str(e)[:80] or type(e).__name__})",
+                             "file", str(path), expected) from None
+
+
 def warn(message: str) -> None:
     """One line on stderr (the cache's and checkpoints' recoveries)."""
     print(f"warning: {message}", file=sys.stderr, flush=True)

@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from ..paths import repo_root, results_root
+from .artifacts import read_arrays, read_json_file
 from .machine import ISA_SETTINGS, describe, machine_description, same_arithmetic
 from .provenance import SourceTree, changed_modules, current_tree
 
@@ -229,7 +230,7 @@ def _atomic_savez(path: Path, arrays: dict) -> None:
 
 def read_record(name: str) -> dict | None:
     p = results_root() / name / "canary.json"
-    return json.loads(p.read_text()) if p.exists() else None
+    return read_json_file(p, "a canary record written by `canary --record`") if p.exists() else None
 
 
 # ---------------------------------------------------------------------------------------------- status
@@ -282,7 +283,7 @@ def read_tolerances() -> dict:
     """``results/canary_tolerances.json`` (`measure_tolerances`): {experiment: {stage: tolerance}} and how each was
     measured; empty where it is missing (then only bit-identical canaries verify)."""
     p = results_root() / TOLERANCES_FILE
-    return json.loads(p.read_text()) if p.exists() else {}
+    return read_json_file(p, "the table written by `canary --measure-tolerances`") if p.exists() else {}
 
 
 def stage_tolerance(name: str, stage: str, table: dict | None = None) -> float:
@@ -350,8 +351,7 @@ def check(name: str, run: bool = True) -> dict:
         return {**out, "status": "changed (canary not run)", "detail": f"{len(changed)} files changed"}
     t0 = time.perf_counter()
     new = run_canary(name)
-    with np.load(results_root() / name / "canary.npz", allow_pickle=False) as z:
-        old = _unflatten({k: z[k] for k in z.files})
+    old = _unflatten(read_arrays(results_root() / name / "canary.npz", "the canary arrays of `canary --record`"))
     out["canary_wall_s"] = round(time.perf_counter() - t0, 2)
     return {**out, **compare(exp, rec, old, new, changed, read_tolerances())}
 
@@ -390,8 +390,7 @@ def measure_tolerances(names: list[str] | None = None, settings: tuple = tuple(I
         rec = read_record(n)
         versions = dict(runs[n])
         if rec is not None:
-            with np.load(results_root() / n / "canary.npz", allow_pickle=False) as z:
-                versions["recorded"] = _unflatten({k: z[k] for k in z.files})
+            versions["recorded"] = _unflatten(read_arrays(results_root() / n / "canary.npz"))
             table["recorded_on"][n] = rec.get("machine")
         labels = list(versions)
         rows = {}

@@ -79,7 +79,10 @@ def resolve_device(spec: str | torch.device | None = "auto", local_rank: int = 0
         spec = "cuda" if cuda else "cpu"
     if spec == "cuda":
         spec = f"cuda:{local_rank}"
-    dev = torch.device(spec)
+    try:
+        dev = torch.device(spec)
+    except RuntimeError:  # torch's own message for 'bogus' or 'cpu:x' is several lines of device types
+        raise ValueError(f"device={spec!r}: expected 'auto', 'cpu', 'cuda' or 'cuda:<index>'") from None
     if dev.type == "cuda" and not cuda:
         raise ValueError(f"device={spec!r} asked for, but no CUDA device is visible (use 'cpu' or 'auto')")
     if dev.type not in ("cpu", "cuda"):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 from ..errors import UserError, check_int, check_output_path
 from ..paths import repo_root
@@ -134,6 +135,14 @@ def _protocol_run(args: argparse.Namespace) -> int:
             raise UserError(str(e), "--units", args.units, "comma-separated <arm>:<seed>, 'all' or 'none'") from None
         if not want:
             raise UserError("no unit named", "--units", args.units, "comma-separated <arm>:<seed>, 'all' or 'none'")
+    try:  # every policy the protocol will score exists, before the config is printed
+        protocol.policies(cfg)
+    except (FileNotFoundError, ValueError) as e:
+        raise UserError(str(e), "--units", args.units or "(the profile's)",
+                        "units of the recorded study whose weights are shipped or trained") from None
+    artifacts = os.environ.get("BKEDIFF_ARTIFACTS")
+    if artifacts:
+        check_output_path("BKEDIFF_ARTIFACTS", artifacts, directory=True)
     print(cfg.describe(profile))
     if args.record:
         print("wrote", protocol.record(cfg, profile))

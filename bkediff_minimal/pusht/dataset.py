@@ -151,7 +151,30 @@ def load(path: str | Path | None = None) -> dict:
     if missing or not isinstance(data["meta"], dict):
         raise InputFileError(f"not a demonstration file (missing {', '.join(missing) or 'a meta dict'})", "path",
                              str(path), expected)
+    bad = contents_problem(data)
+    if bad:  # refused where it is read, before any training prints its config
+        raise InputFileError(f"not a usable demonstration file: {bad}", "path", str(path), expected)
     return data
+
+
+def contents_problem(data: dict) -> str:
+    """'' if the arrays are what training reads: states (N, 5) and actions (N, 2), finite real numbers, and
+    episode_ends strictly increasing positive integers ending at N; else what is wrong, in a few words."""
+    st, ac, ends = (np.asarray(data[k]) for k in ("states", "actions", "episode_ends"))
+    for name, a, cols in (("states", st, 5), ("actions", ac, 2)):
+        if a.dtype.kind not in "fiu":
+            return f"{name} are not numbers (dtype {a.dtype})"
+        if a.ndim != 2 or a.shape[1] != cols:
+            return f"{name} have shape {a.shape}, expected (N, {cols})"
+        if not np.isfinite(a).all():
+            return f"{name} hold {int((~np.isfinite(a)).sum())} non-finite values"
+    if st.shape[0] != ac.shape[0]:
+        return f"{st.shape[0]} states but {ac.shape[0]} actions"
+    if ends.dtype.kind not in "iu" or ends.ndim != 1 or ends.size == 0:
+        return "episode_ends is not a non-empty list of integers"
+    if ends[0] <= 0 or (np.diff(ends) <= 0).any() or ends[-1] != st.shape[0]:
+        return f"episode_ends must increase strictly and end at the number of steps {st.shape[0]}"
+    return ""
 
 
 def episodes(data: dict) -> list[dict]:

@@ -52,7 +52,17 @@ def _encode_json(d: dict) -> torch.Tensor:
 
 
 def _decode_json(t: torch.Tensor) -> dict:
-    return json.loads(bytes(t.tolist()).decode("utf-8"))
+    """The spec dict stored as UTF-8 bytes in a uint8 tensor; ValueError for anything else a file may hold."""
+    if not (isinstance(t, torch.Tensor) and t.dtype == torch.uint8 and t.dim() == 1):
+        raise ValueError(f"the policy file's spec_json is not the spec's bytes (found {type(t).__name__}"
+                         + (f" of {t.dtype}, shape {tuple(t.shape)})" if isinstance(t, torch.Tensor) else ")"))
+    try:
+        d = json.loads(bytes(t.tolist()).decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as e:
+        raise ValueError(f"the policy file's spec_json is not JSON ({str(e)[:80]})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"the policy file's spec_json is not a spec (a JSON {type(d).__name__})")
+    return d
 
 
 class DiffusionPolicy(nn.Module):

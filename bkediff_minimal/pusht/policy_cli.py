@@ -345,19 +345,20 @@ def _study_run(args: argparse.Namespace) -> int:
     check_output_path("--root", root, directory=True)
     if args.unit is not None:
         return _study_unit(cfg, root, args)
+    import torch
+
+    visible = torch.cuda.device_count()  # checked before the config is printed
+    gpus = visible if args.gpus is None else check_int("--gpus", args.gpus, 0, visible)
+    artifacts = os.environ.get("BKEDIFF_ARTIFACTS")
+    if artifacts:
+        check_output_path("BKEDIFF_ARTIFACTS", artifacts, directory=True)
     print(cfg.describe(profile))
     if work_cfg is not cfg:
         print(f"units of this call: {', '.join(work_cfg.plan)}")
     print(f"work folder: {root} (rerun the same command to resume; --status shows progress)", flush=True)
-    import os
-
-    import torch
-
     from .study import placement, run_plan_across
 
     max_wall_s = None if args.max_minutes is None else 60 * args.max_minutes
-    gpus = torch.cuda.device_count()
-    gpus = gpus if args.gpus is None else check_int("--gpus", args.gpus, 0, gpus)
     workers = [None] if args.device is not None else placement(args.placement, gpus, args.jobs)
     if args.device is not None or (len(workers) == 1 and workers[0].nproc == 1):  # this process works the plan
         device = args.device or workers[0].device

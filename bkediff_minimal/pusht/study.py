@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from ..experiments.artifacts import atomic_write_text, source_hash
+from ..experiments.artifacts import atomic_write_text, read_json_file, source_hash
 from ..experiments.flops import count_flops, matmul_peak_gflops
 from ..experiments.jobs import is_claimed, run_claimed
 from .study_plan import (
@@ -248,10 +248,13 @@ def unit_source_hash() -> str:
 def load_unit(work: str | Path) -> dict:
     """A finished unit's train.json, eval_*.json and diag.json in one dict (keys 'train', 'eval', 'diag', 'done')."""
     work = Path(work)
-    out = {"name": work.name, "dir": str(work), "train": json.loads((work / "train.json").read_text()),
-           "eval": {p.stem[len("eval_"):]: json.loads(p.read_text()) for p in sorted(work.glob("eval_*.json"))},
-           "diag": json.loads((work / "diag.json").read_text()) if (work / "diag.json").exists() else None,
-           "done": json.loads((work / "done").read_text()) if (work / "done").exists() else None}
+    def read(p: Path):  # a unit folder may be shared between machines: a broken file is named, not a traceback
+        return read_json_file(p, "a study unit's results, written by pusht-study")
+
+    out = {"name": work.name, "dir": str(work), "train": read(work / "train.json"),
+           "eval": {p.stem[len("eval_"):]: read(p) for p in sorted(work.glob("eval_*.json"))},
+           "diag": read(work / "diag.json") if (work / "diag.json").exists() else None,
+           "done": read(work / "done") if (work / "done").exists() else None}
     return out
 
 

@@ -17,7 +17,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..claims import record_decisions
-from ..experiments.artifacts import read_state_file
+from ..experiments.artifacts import read_arrays, read_json_file, read_state_file
 from ..experiments.canary import OK_STATUSES, experiment as recorded_experiment, record as record_canary
 from ..experiments.recorded import read_provenance, status, write_provenance
 from ..paths import results_root
@@ -168,14 +168,14 @@ def load_recorded() -> dict | None:
     p = results_root() / EXPERIMENT / "summary.json"
     if not p.exists():
         return None
-    s = json.loads(p.read_text())
+    s = read_json_file(p, "the recorded study's summary")
     s["provenance"] = read_provenance(EXPERIMENT)
     s["standing"] = status(EXPERIMENT)
     s["stale"] = s["standing"]["status"] not in OK_STATUSES
-    s["curves"] = json.loads((results_root() / EXPERIMENT / "curves.json").read_text())
-    s["episodes"] = dict(np.load(results_root() / EXPERIMENT / "episodes.npz"))
+    s["curves"] = read_json_file(results_root() / EXPERIMENT / "curves.json", "the recorded study's curves")
+    s["episodes"] = read_arrays(results_root() / EXPERIMENT / "episodes.npz", "the recorded study's episodes")
     wj = results_root() / EXPERIMENT / "weights" / "weights.json"
-    s["weights"] = json.loads(wj.read_text()) if wj.exists() else {}
+    s["weights"] = read_json_file(wj, "the recorded weights' index") if wj.exists() else {}
     return s
 
 

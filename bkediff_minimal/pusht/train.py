@@ -375,15 +375,21 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
             diff = sorted(k for k in set(old) | set(cfg_json) if old.get(k) != cfg_json.get(k))
             raise ValueError(f"checkpoint {ckpt.path} was written by another config (fields differ: {diff}); "
                              "use another workdir or delete the checkpoint")
-        model.load_state_dict(state["model"])
-        if ema is not None:
-            ema.load_state_dict(state["ema"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        gen.set_state(state["generator"])
-        history = {k: list(state["history"].get(k, [])) for k in HISTORY_KEYS}
-        acc = [float(state["acc"][0]), int(state["acc"][1])]
-        wall0 = float(state["wall_s"])
+        try:  # a checkpoint of the same config but broken inside (a wrong-shape tensor, a missing entry)
+            model.load_state_dict(state["model"])
+            if ema is not None:
+                ema.load_state_dict(state["ema"])
+            opt.load_state_dict(state["optimizer"])
+            sched.load_state_dict(state["scheduler"])
+            gen.set_state(state["generator"])
+            history = {k: list(state["history"].get(k, [])) for k in HISTORY_KEYS}
+            acc = [float(state["acc"][0]), int(state["acc"][1])]
+            wall0 = float(state["wall_s"])
+        except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as e:
+            first = (str(e).strip().splitlines() or [type(e).__name__])
+            detail = next((ln.strip() for ln in first if "size mismatch" in ln or "Missing" in ln), first[0])
+            raise ValueError(f"checkpoint {ckpt.path} does not fit this training ({detail[:160]}); use another "
+                             "workdir or delete the checkpoint") from None
     net = distributed.wrap(model, ctx)  # DDP for several ranks (averages the gradients); the model for one
     say = distributed.main_only(log, ctx) or (lambda s: None)
     say(f"{cfg.arm}: {n} training windows from {len(train_eps)} episodes, {len(pick)} validation windows from "
