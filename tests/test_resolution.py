@@ -242,4 +242,20 @@ def _t7(tv_exact_last=0.10, tv_model_last=0.60, se=0.01):
 def test_t7_thresholds(exact_last, model_last, status):
     d = _t7(exact_last, model_last)
     assert d.status == status
-    assert "overloads T" in d.note and ("the TV grows with the resolution" in d.note) == d.value["exact_grows"]
+    assert "overloads T" in d.note and ("TV grows with the resolution" in d.note) == d.value["beta_tilde_exact_grows"]
+    assert d.value["decided_by"] == "beta_tilde"
+
+
+def test_t7_reads_both_reverse_variances_and_gives_the_theorem_the_better_one():
+    both = dict(t_p=[8, 128], tv_exact=[0.10, 0.20], tv_exact_se=[0.01, 0.01], kl_exact=[0.01, 0.08],
+                tv_model=[0.30, 0.60], tv_model_se=[0.01, 0.01], excess_model=[0.01, 0.01], exp_neg_half_T=5e-4)
+    assert claims.decide("T7", **both).status == "not reproduced"
+    # with beta_t the exact denoiser's TV is flat, the learned part still grows: partly, decided by beta_t
+    d = claims.decide("T7", **both, tv_exact_large=[0.015, 0.016], tv_exact_large_se=[0.005, 0.005],
+                      kl_exact_large=[7e-4, 7.6e-4], tv_model_large=[0.2, 0.5], tv_model_large_se=[0.01, 0.01])
+    assert d.status == "partly" and d.value["decided_by"] == "beta"
+    assert "cost of the posterior variance" in d.note and "reverse variance beta_t: exact TV 0.015" in d.measured
+    # and if the learned part is flat too under beta_t, the theorem holds for that sampler
+    d = claims.decide("T7", **both, tv_exact_large=[0.015, 0.016], tv_exact_large_se=[0.005, 0.005],
+                      kl_exact_large=[7e-4, 7.6e-4], tv_model_large=[0.2, 0.21], tv_model_large_se=[0.01, 0.01])
+    assert d.status == "reproduced"

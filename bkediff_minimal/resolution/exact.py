@@ -75,26 +75,29 @@ def affine_maps(eps_model: Callable, t_p: int, schedule: NoiseSchedule, chunk: i
 
 
 def sampler_law(G: torch.Tensor, c: torch.Tensor, noise: GaussianNoise, schedule: NoiseSchedule,
-                reverse_noise: GaussianNoise | None = None) -> dict[str, torch.Tensor]:
+                reverse_noise: GaussianNoise | None = None, variance: str = "fixed_small",
+                noise_at_last_step: bool = False) -> dict[str, torch.Tensor]:
     """Exact law of `ddpm_sample` driven by the affine predictor eps(x, t) = G[t] x + c[t], from x ~ N(0, C).
 
-    Each step is x <- A_t x + u_t + sqrt(beta_tilde_t) L z, A_t = c0 (I - b G)/a + c1 I, u_t = -c0 b c / a
-    (c0, c1 the posterior coefficients), so mean <- A mean + u, P <- A P A^T + beta_tilde C. Returns the output
-    law ('mean', 'cov') and the law at the last noisy level 0, before the final denoising step ('mean0', 'cov0').
-    With c = 0 the covariance is `diffusion.exact_output_covariance('ddpm', ...)` (tested)."""
+    Each step is x <- A_t x + u_t + sigma_t L z, A_t = c0 (I - b G)/a + c1 I, u_t = -c0 b c / a (c0, c1 the
+    posterior coefficients, sigma_t^2 the reverse `variance`: beta_tilde_t for 'fixed_small', beta_t for
+    'fixed_large'), so mean <- A mean + u, P <- A P A^T + sigma_t^2 C. Returns the output law ('mean', 'cov') and
+    the law at the last noisy level 0, before the final denoising step ('mean0', 'cov0'). With c = 0 the covariance
+    is `diffusion.exact_output_covariance('ddpm', ...)` (tested)."""
     Cn = noise.cov.to(torch.float64)
     Cr = Cn if reverse_noise is None else reverse_noise.cov.to(torch.float64)
     n = Cn.shape[0]
     I = torch.eye(n, dtype=torch.float64)
     ab = schedule.alphas_cumprod
     mean, P = torch.zeros(n, dtype=torch.float64), Cn.clone()
+    sigma2 = schedule.reverse_variance(variance)
     out = {}
     for t in range(schedule.num_train_timesteps - 1, -1, -1):
         a, b = math.sqrt(float(ab[t])), math.sqrt(1 - float(ab[t]))
         c0, c1 = float(schedule.posterior_coef_x0[t]), float(schedule.posterior_coef_xt[t])
         A = c0 * (I - b * G[t]) / a + c1 * I
         mean = A @ mean - c0 * b / a * c[t]
-        P = A @ P @ A.T + (float(schedule.posterior_variance[t]) * Cr if t > 0 else 0.0)
+        P = A @ P @ A.T + (float(sigma2[t]) * Cr if t > 0 or noise_at_last_step else 0.0)
         if t == 1:
             out["mean0"], out["cov0"] = mean.clone(), P.clone()
     out["mean"], out["cov"] = mean, 0.5 * (P + P.T)

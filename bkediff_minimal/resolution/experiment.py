@@ -113,7 +113,9 @@ def train_arm(cfg: ResolutionConfig, arm: str, data: torch.Tensor, schedule: Noi
 def evaluate_affine(G, c, law: GPLaw, kind: str, schedule: NoiseSchedule, n_mc: int = 0, seed: int = 0) -> dict:
     """Every measurement of one affine sampler at one resolution: distances of its exact output law to the data
     ('kl_dm', 'tv', ...), the Girsanov bound ('g_*'), its losses ('loss_*'), the CM norm per entry of its samples
-    and of the data under the colored C ('cm_model', 'cm_data'), and its mode variances ('modes', an array)."""
+    and of the data under the colored C ('cm_model', 'cm_data'), its mode variances ('modes', an array), and the
+    KL and TV of the same sampler with DDPM's other reverse variance beta_t ('kl_dm_large', 'tv_large',
+    'tv_large_se'; the rest is with beta_tilde_t)."""
     n = G.shape[-1]
     nz = make_noise(kind, n, torch.float64)
     grid = time_grid(n)
@@ -121,6 +123,10 @@ def evaluate_affine(G, c, law: GPLaw, kind: str, schedule: NoiseSchedule, n_mc: 
     lw = sampler_law(G, c, nz, schedule)
     mu, P = lw["mean"].numpy(), lw["cov"].numpy()
     row = gaussian_distances(m, S, mu, P, n_mc=n_mc, seed=seed)
+    large = sampler_law(G, c, nz, schedule, variance="fixed_large")
+    dl = gaussian_distances(m, S, large["mean"].numpy(), large["cov"].numpy(), n_mc=n_mc, seed=seed)
+    row.update({new: dl[k] for k, new in (("kl_dm", "kl_dm_large"), ("tv", "tv_large"), ("tv_se", "tv_large_se"))
+                if k in dl})
     g = girsanov_bound(G, c, law, nz, schedule, level0=lw)
     row.update({f"g_{k}": g[k] for k in ("prior", "disc", "score", "bound", "lhs", "pinsker")})
     row.update({f"loss_{k}": v for k, v in model_losses(G, c, law, nz, schedule).items()})
@@ -158,6 +164,8 @@ def run_resolution(cfg: ResolutionConfig, refresh: bool = False) -> dict:
       white and colored noise:
       'kl_dm', 'kl_md', 'tv_low', 'tv_high', 'kl_prior' (KL(data || N(0, C)), the data law against the noise law),
       'kl0' (KL at level 0, before the final denoising step);
+    * ``exact_large/colored/<metric>``: the exact denoiser, colored noise, with the reverse variance beta_t
+      (`gaussian_distances` with the Monte Carlo TV; everything else is with beta_tilde_t);
     * ``<series>/<metric>`` for the main target and series ``exact/<noise>`` (the ceiling), ``train<t>/<arm>``
       (trained at t_p = cfg.train_tp, sampled at every resolution) and ``atres/<arm>`` (trained and sampled at
       each resolution, ``cfg.per_resolution`` arms): every `evaluate_affine` metric (TV by Monte Carlo with 'tv_se');
@@ -206,6 +214,14 @@ def run_resolution(cfg: ResolutionConfig, refresh: bool = False) -> dict:
                 out[f"paths/exact/{kind}@{n}"] = _sample_paths(exact_denoiser(law, make_noise(kind, n, torch.float64),
                                                                               sch), n, kind, sch, cfg.n_paths,
                                                                cfg.seed, torch.float64)
+        # the exact denoiser with DDPM's other reverse variance, beta_t (claim T7 reads both)
+        for i, n in enumerate(tps):
+            nz = make_noise("colored", n, torch.float64)
+            grid = time_grid(n)
+            lw = sampler_law(*exact_maps(law, nz, sch), nz, sch, variance="fixed_large")
+            store("exact_large/colored", i, gaussian_distances(law.mean_on(grid), law.cov_on(grid),
+                                                               lw["mean"].numpy(), lw["cov"].numpy(), n_mc=cfg.n_tv,
+                                                               seed=cfg.seed + n))
         for n in tps:
             out[f"paths/data@{n}"] = law.sample(cfg.n_paths, n, seed=cfg.seed + 1)[..., 0].double().numpy()
         data = {n: law.sample(cfg.n_train, n, seed=cfg.seed + 10 + n) for n in tps}
