@@ -185,6 +185,7 @@ def test_header_prints_recorded_times_and_says_when_there_are_none(tmp_path):
     text = chapter_header(CHAPTER, "ci", "from BKEDIFF_PROFILE", times=load_times(path))
     assert " *ci    12 s; again, from its cache, 3 s" in text and "2026-01-02, commit abc1234" in text
     assert "  book  not measured yet" in text and "Test CPU" in text
+    assert "This machine is another" in text  # a recorded time is the recording machine's, and says so
     assert "not measured yet" in chapter_header("99_new", "book", "x", times=load_times(path)).split("book")[-1]
     assert [format_duration(s) for s in (0.4, 59.6, 61, 3725)] == ["0 s", "1 min 00 s", "1 min 01 s", "1 h 02 min"]
     from bkediff_minimal.experiments.chapter import times_table

@@ -7,8 +7,14 @@ import torch
 
 from bkediff_minimal.diffusion import NoiseSchedule
 from bkediff_minimal.kernels import time_grid
-from bkediff_minimal.resolution import TARGETS, exact_maps, gaussian_distances, make_noise, sampler_law
-from bkediff_minimal.resolution import reverse_variance as rv
+from bkediff_minimal.resolution import (
+    TARGETS,
+    exact_maps,
+    gaussian_distances,
+    make_noise,
+    reverse_variance as rv,
+    sampler_law,
+)
 
 
 def _law_and_noise(n, name="matched"):

@@ -123,3 +123,62 @@ def test_an_error_from_a_worker_keeps_its_no_value_marker():
 
     e = pickle.loads(pickle.dumps(UserError("the sampled actions are not finite", "policy weights", expected="x")))
     assert str(e) == "the sampled actions are not finite (policy weights; expected x)" and "object at" not in str(e)
+
+
+def _pickle_npz(path: Path, marker: Path) -> None:
+    """An .npz whose array is an object array: loading it with pickles allowed would run _Payload."""
+    import numpy as np
+
+    arr = np.empty(1, dtype=object)
+    arr[0] = _Payload(marker)
+    np.savez(path, states=arr, actions=arr, episode_ends=np.array([1]))
+
+
+@pytest.mark.parametrize("kind", ["policy", "training checkpoint", "dataset", "canary arrays", "study arrays",
+                                  "claim record", "study unit"])
+def test_a_crafted_file_of_every_kind_leaves_no_marker(tmp_path, kind):
+    import json
+
+    import torch
+
+    marker = tmp_path / "ran"
+    f = tmp_path / "crafted"
+    if kind in ("policy", "training checkpoint"):
+        torch.save({"spec_json": _Payload(marker), "step": 1}, f)
+    elif kind in ("dataset", "canary arrays", "study arrays"):
+        f = f.with_suffix(".npz")
+        _pickle_npz(f, marker)
+    elif kind == "claim record":
+        f.write_text(json.dumps({"id": "T1", "status": "reproduced", "__reduce__": str(marker)}))
+    else:
+        (tmp_path / "unit").mkdir()
+        (tmp_path / "unit" / "train.json").write_bytes(pickle.dumps(_Payload(marker)))
+    with pytest.raises(Exception) as info:  # noqa: PT011 - each kind refuses in its own words; none may run it
+        if kind == "policy":
+            from bkediff_minimal.pusht.policy import DiffusionPolicy
+
+            DiffusionPolicy.load(f)
+        elif kind == "training checkpoint":
+            from bkediff_minimal.experiments.artifacts import read_state_file
+
+            read_state_file(f)
+        elif kind == "dataset":
+            from bkediff_minimal.pusht import dataset
+
+            dataset.load(f)
+        elif kind in ("canary arrays", "study arrays"):
+            from bkediff_minimal.experiments.artifacts import read_arrays
+
+            read_arrays(f)
+        elif kind == "claim record":
+            from bkediff_minimal.claims.records import read_records
+
+            recs = read_records(tmp_path)  # JSON is plain data: read, never evaluated
+            assert recs["T1"]["__reduce__"] == str(marker)
+            raise ValueError("read as data")
+        else:
+            from bkediff_minimal.pusht.study import load_unit
+
+            load_unit(tmp_path / "unit")
+    assert not isinstance(info.value, (AssertionError, NameError)), info.value
+    assert not marker.exists(), f"{kind}: the crafted file ran code"
