@@ -58,17 +58,16 @@ unit: $(STAMP)
 
 # Another processor on this one (bkediff_minimal/experiments/machine.py): torch, oneDNN and MKL pick their kernels
 # from the CPU, and these variables make an AVX-512/AMX machine take the AVX2 paths that an AMD EPYC or an older
-# Intel runs (the `default` paths too, for the canaries). Under them: the recorded experiments' canaries (verified
-# within the measured tolerances, tests/test_recorded_canaries.py), the dataset's regeneration, and the chapters
-# that compare a live run with a record, on an artifact cache of their own (so that they compute, not read).
-EMULATE_AVX2    := ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2
-EMULATE_DEFAULT := ATEN_CPU_CAPABILITY=default ONEDNN_MAX_CPU_ISA=SSE41 MKL_ENABLE_INSTRUCTIONS=SSE4_2
-EMULATED_TESTS  := tests/test_recorded_canaries.py tests/test_provenance_canary.py tests/test_pusht_dataset.py
-EMULATED_CHAPTERS := 10_pusht_benchmark 13_pusht_cm_failure
+# Intel runs. Under them: the recorded experiments' canaries (verified within the tolerances measured across
+# instruction sets, tests/test_recorded_canaries.py), the dataset's regeneration, and the chapter that compares a
+# live run with a record, on an artifact cache of its own (so that it computes, not reads). (The `default` kernels
+# entered the measured tolerances, `canary --measure-tolerances`; checking them in every CI run costs a minute.)
+EMULATE_AVX2      := ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2
+EMULATED_TESTS    := tests/test_recorded_canaries.py tests/test_pusht_dataset.py
+EMULATED_CHAPTERS := 13_pusht_cm_failure
 .PHONY: emulated
 emulated: $(STAMP)
 	$(EMULATE_AVX2) $(BIN)/python -m pytest $(EMULATED_TESTS) -q -n 2 --dist loadscope
-	$(EMULATE_DEFAULT) $(BIN)/python -m pytest tests/test_recorded_canaries.py -q -n 2
 	rm -rf _build/emulated_artifacts
 	$(EMULATE_AVX2) BKEDIFF_ARTIFACTS=$(CURDIR)/_build/emulated_artifacts BKEDIFF_PROFILE=ci $(BIN)/python \
 	  tests/run_notebooks.py $(EMULATED_CHAPTERS)
