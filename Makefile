@@ -66,11 +66,19 @@ EMULATE_AVX2      := ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE
 EMULATED_TESTS    := tests/test_recorded_canaries.py tests/test_pusht_dataset.py
 EMULATED_CHAPTERS := 13_pusht_cm_failure
 .PHONY: emulated
+# On a CPU whose own kernels are already the AVX2 ones (torch reports AVX2, no AVX-512), forcing them changes
+# nothing: the native tests were the emulated run, and the leg says so instead of repeating them.
 emulated: $(STAMP)
-	$(EMULATE_AVX2) $(BIN)/python -m pytest $(EMULATED_TESTS) -q -n 2 --dist loadscope
-	rm -rf _build/emulated_artifacts
-	$(EMULATE_AVX2) BKEDIFF_ARTIFACTS=$(CURDIR)/_build/emulated_artifacts BKEDIFF_PROFILE=ci $(BIN)/python \
-	  tests/run_notebooks.py $(EMULATED_CHAPTERS)
+	@if [ "$$($(BIN)/python -c 'import torch; print(torch.backends.cpu.get_cpu_capability())')" = AVX2 ] \
+	    && ! grep -qw avx512f /proc/cpuinfo; then \
+	  echo "emulated: this CPU's own kernels are the AVX2 ones (no AVX-512); the tests above ran them"; \
+	else \
+	  set -e; \
+	  $(EMULATE_AVX2) $(BIN)/python -m pytest $(EMULATED_TESTS) -q -n 2 --dist loadscope; \
+	  rm -rf _build/emulated_artifacts; \
+	  $(EMULATE_AVX2) BKEDIFF_ARTIFACTS=$(CURDIR)/_build/emulated_artifacts BKEDIFF_PROFILE=ci $(BIN)/python \
+	    tests/run_notebooks.py $(EMULATED_CHAPTERS); \
+	fi
 
 notebooks: $(STAMP)
 	BKEDIFF_PROFILE=ci $(BIN)/python tests/run_notebooks.py

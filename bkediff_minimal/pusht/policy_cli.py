@@ -327,6 +327,11 @@ def _study_run(args: argparse.Namespace) -> int:
 
         if not root.is_dir():  # a mistyped folder must not pass a reproduction check
             raise UserError("no such work folder", "--root", str(root), "the folder a pusht-study run trained in")
+        from .study import parse_unit, unit_name
+
+        if not any((root / unit_name(*parse_unit(u))).is_dir() for u in cfg.plan):  # before reading the record
+            raise UserError("no unit of the recorded study was trained in this folder, so nothing was compared",
+                            "--root", str(root), "a work folder holding at least one unit of the recorded plan")
         rows = compare_recorded(cfg, root)
         if not rows:
             raise UserError("no unit of the recorded study was trained in this folder, so nothing was compared",
