@@ -226,8 +226,10 @@ CLI_CASES = [
      E, 2, "--times", ("{tmp}/c",)),
     ("canary-record-bogus", "canary --record bogus", E, 2, "--record", ()),
     ("canary-tree-without-record", "canary --tree {tmp}", E, 2, "--tree", ()),
+    ("canary-measure-bogus", "canary --measure-tolerances bogus", E, 2, "--measure-tolerances", ()),
+    ("canary-measure-with-record", "canary --measure-tolerances --record pusht", E, 2, "--measure-tolerances", ()),
     ("command-unknown", "no-such-command", E, 2, "no-such-command", ()),
-    # findings of the December 2026 bad-input review (shared/reviews/bad_input_2026-12.md), one row each
+    # crafted weights, device typos, unusable demonstrations, options checked before the study starts
     ("eval-policy-text-file", PE + " --policy {f:text_pt}", E, 2, "--policy", ("{tmp}/s.json",)),
     ("eval-policy-spec-a-string", PE + " --policy {f:strspec}", E, 2, "--policy", ("{tmp}/s.json",)),
     ("train-device-bogus", PT + " --device bogus", E, 2, "--device", OUT_T),
