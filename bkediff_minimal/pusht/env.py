@@ -154,7 +154,8 @@ class PushTEnv:
     """Gymnasium-style PushT: ``reset(seed=, options=)``, ``step(action)``, ``render()``.
 
     Args:
-        obs_type: ``"state"`` (5 numbers) or ``"pixels"`` (96 x 96 x 3 uint8) or ``"both"`` (a dict).
+        obs_type: ``"state"`` (5 numbers) or ``"pixels"`` (96 x 96 x 3 uint8, gym-pusht's frame: `pusht.camera`) or
+            ``"both"`` (a dict).
         render_size: side in pixels of the frames `render()` returns (for people; default 256).
         observation_size: side of the image observation (default 96).
     """
@@ -258,9 +259,9 @@ class PushTEnv:
     def _obs(self):
         if self.obs_type == "state":
             return self.state()
-        from .render import render_observation
+        from .camera import frame  # pygame and OpenCV load only for image observations
 
-        img = render_observation(self.state(), size=self.observation_size)
+        img = frame(self.sim, size=self.observation_size)
         if self.obs_type == "pixels":
             return img
         return {"state": self.state(), "pixels": img}

@@ -1,4 +1,6 @@
-"""Headless rendering of PushT (PIL only): frames, the 96 x 96 observation image, GIFs and a rollout grid.
+"""Headless rendering of PushT for people (PIL only): frames, GIFs and a rollout grid.
+
+The 96 x 96 image a policy observes is another drawing, gym-pusht's own (`pusht.camera`).
 
 Image coordinates are the workspace's (x right, y down, as the reference draws with pygame), scaled by size / 512.
 Frames are drawn at 3x supersampling and downsampled with a box filter, so edges are crisp but not jagged.
@@ -55,11 +57,6 @@ def _draw(state, size: int, action=None, goal_pose=GOAL_POSE, outline: bool = Tr
 def render_state(state: Sequence[float], size: int = 256, action=None, goal_pose=GOAL_POSE) -> np.ndarray:
     """RGB frame (size, size, 3) uint8 of `state` = [ax, ay, bx, by, angle], with the commanded `action` if given."""
     return np.asarray(_draw(np.asarray(state, dtype=float), int(size), action, goal_pose))
-
-
-def render_observation(state: Sequence[float], size: int = 96) -> np.ndarray:
-    """The image observation (size x size x 3 uint8): no action marker and no goal outline, as the reference."""
-    return np.asarray(_draw(np.asarray(state, dtype=float), int(size), None, GOAL_POSE, outline=False))
 
 
 def save_gif(frames: Sequence[np.ndarray], path, fps: int = 10) -> Path:
