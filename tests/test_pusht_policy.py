@@ -291,7 +291,7 @@ def test_xi_parameterization_cm_loss_is_mse_on_xi_and_survives_save_load(tmp_pat
     x = torch.randn(4, 16, 2, generator=g)
     t = torch.randint(0, 100, (4,), generator=g)
     obs = torch.randn(4, 2, 5, generator=g)
-    out = policy.model(x, t, policy.condition(obs))
+    out = policy.model(x, t, *policy.condition(obs))
     eta_hat = policy.eps(x, t, obs)
     torch.testing.assert_close(eta_hat, policy.noise.L @ out)
     # whitening identity: CM(L xi_hat, L xi) == MSE(xi_hat, xi) (independent: no triangular solve on the right)

@@ -22,6 +22,7 @@ bkediff_minimal/pusht/data/pusht_expert_demos.npz`` (parallel on 2 cores; withou
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import multiprocessing as mp
 import time
@@ -155,6 +156,29 @@ def load(path: str | Path | None = None) -> dict:
     if bad:  # refused where it is read, before any training prints its config
         raise InputFileError(f"not a usable demonstration file: {bad}", "path", str(path), expected)
     return data
+
+
+def subset(data: dict, episodes) -> dict:
+    """The demonstration buffer of `episodes` only (indices into episode_ends), in the same layout: states, actions,
+    coverage, seeds and episode_ends (re-cumulated); meta kept."""
+    ends = np.asarray(data["episode_ends"])
+    starts = np.concatenate([[0], ends[:-1]])
+    episodes = [int(e) for e in episodes]
+    rows = np.concatenate([np.arange(starts[e], ends[e]) for e in episodes])
+    out = {k: np.asarray(data[k])[rows] for k in ("states", "actions", "coverage") if k in data}
+    out["episode_ends"] = np.cumsum([ends[e] - starts[e] for e in episodes])
+    if "seeds" in data:
+        out["seeds"] = np.asarray(data["seeds"])[episodes]
+    out["meta"] = dict(data.get("meta", {}))
+    return out
+
+
+def fingerprint(data: dict) -> str:
+    """SHA-256 (16 hex) of the arrays a policy trains on (states, actions, episode_ends; part of artifact keys)."""
+    h = hashlib.sha256()
+    for k in ("states", "actions", "episode_ends"):
+        h.update(np.ascontiguousarray(data[k]).tobytes())
+    return h.hexdigest()[:16]
 
 
 def contents_problem(data: dict) -> str:

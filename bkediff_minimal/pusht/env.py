@@ -48,6 +48,7 @@ ACTION_LIMIT = 1.0e4
 
 
 SEED_CONVENTIONS = ("dp", "gym")
+OBS_TYPES = ("state", "pixels", "pixels_agent_pos", "both")
 
 
 def sample_initial_state_gym(seed: int) -> np.ndarray:
@@ -154,8 +155,9 @@ class PushTEnv:
     """Gymnasium-style PushT: ``reset(seed=, options=)``, ``step(action)``, ``render()``.
 
     Args:
-        obs_type: ``"state"`` (5 numbers) or ``"pixels"`` (96 x 96 x 3 uint8, gym-pusht's frame: `pusht.camera`) or
-            ``"both"`` (a dict).
+        obs_type: ``"state"`` (5 numbers), ``"pixels"`` (96 x 96 x 3 uint8, gym-pusht's frame: `pusht.camera`),
+            ``"pixels_agent_pos"`` (gym-pusht's dict of the frame and the agent's position, what an image policy
+            reads) or ``"both"`` (a dict of the state and the frame).
         render_size: side in pixels of the frames `render()` returns (for people; default 256).
         observation_size: side of the image observation (default 96).
     """
@@ -163,8 +165,8 @@ class PushTEnv:
     metadata = {"render_fps": CONTROL_HZ}
 
     def __init__(self, obs_type: str = "state", render_size: int = 256, observation_size: int = 96):
-        if obs_type not in ("state", "pixels", "both"):
-            raise ValueError(f"obs_type={obs_type!r} must be one of 'state', 'pixels', 'both'")
+        if obs_type not in OBS_TYPES:
+            raise ValueError(f"obs_type={obs_type!r} must be one of {OBS_TYPES}")
         if not (16 <= int(render_size) <= 2048):
             raise ValueError(f"render_size={render_size} must be in [16, 2048]")
         if not (8 <= int(observation_size) <= 1024):
@@ -264,4 +266,6 @@ class PushTEnv:
         img = frame(self.sim, size=self.observation_size)
         if self.obs_type == "pixels":
             return img
+        if self.obs_type == "pixels_agent_pos":
+            return {"pixels": img, "agent_pos": self.state()[:2]}
         return {"state": self.state(), "pixels": img}

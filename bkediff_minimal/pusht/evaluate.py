@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import inspect
+import json
 import multiprocessing as mp
 import os
 import sys
@@ -42,6 +43,26 @@ from ..errors import UserError, check_int
 from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
 from .env import SEED_CONVENTIONS, PushTEnv
+from .kinds import ENV_OBS_TYPE, stack_history
+
+ENVIRONMENTS = ("project", "gym-pusht")
+
+
+def make_env(env: str = "project", observation: str = "state"):
+    """The environment an episode runs in: the project's `PushTEnv` or gym-pusht's own (`gym_env.GymPushTEnv`), giving
+    the observations of kind `observation` ('state' or 'image', `pusht.kinds`)."""
+    if env == "project":
+        return PushTEnv(obs_type=ENV_OBS_TYPE[observation])
+    if env == "gym-pusht":
+        from .gym_env import GymPushTEnv  # gym-pusht (and its gymnasium) load only when asked for
+
+        return GymPushTEnv(obs_type=ENV_OBS_TYPE[observation])
+    raise ValueError(f"env={env!r}; expected one of {ENVIRONMENTS}")
+
+
+def _observation(policy) -> str:
+    """What `policy` reads: its ``observation`` attribute ('state' or 'image'), 'state' for plain callables."""
+    return getattr(policy, "observation", "state")
 
 EVAL_SEED_START = 100_000
 
@@ -58,6 +79,7 @@ class PushTEvalConfig(ExperimentConfig):
     n_workers: int = 2
     seed_convention: str = "dp"  # 'dp' (Diffusion Policy's legacy reset) or 'gym' (gym-pusht's reset(seed))
     batch_size: int = 1  # episodes stepped in lockstep per worker (1: one by one)
+    env: str = "project"  # 'project' (pusht.env.PushTEnv) or 'gym-pusht' (the reference package's own, gym_env)
     SIZES: ClassVar[dict] = {
         "ci": dict(n_episodes=2, max_steps=40),
         "book": {},
@@ -66,6 +88,12 @@ class PushTEvalConfig(ExperimentConfig):
 
     def seeds(self) -> list[int]:
         return [self.seed_start + i for i in range(self.n_episodes)]
+
+    def to_json(self) -> str:
+        d = self.to_dict()
+        if d["env"] == "project":  # recorded configs predate the field: written only when set
+            del d["env"]
+        return json.dumps(d, sort_keys=True, default=str)
 
 
 def _validate(cfg: PushTEvalConfig) -> None:
@@ -76,6 +104,8 @@ def _validate(cfg: PushTEvalConfig) -> None:
         check_int(name, v, lo, hi)
     if cfg.seed_convention not in SEED_CONVENTIONS:
         raise ValueError(f"seed_convention={cfg.seed_convention!r}; expected one of {SEED_CONVENTIONS}")
+    if cfg.env not in ENVIRONMENTS:
+        raise ValueError(f"env={cfg.env!r}; expected one of {ENVIRONMENTS}")
 
 
 def _reset_policy(policy, seed: int) -> None:
@@ -93,20 +123,22 @@ def _reset_policy(policy, seed: int) -> None:
 
 
 def run_episode(policy, seed: int | None = None, state=None, max_steps: int = 300, obs_horizon: int = 2,
-                action_horizon: int = 8, record_states: bool = False, seed_convention: str = "dp") -> dict[str, Any]:
-    """One episode of `policy` from the start state of `seed` (`seed_convention`) or from `state` (exact pose)."""
-    env = PushTEnv()
+                action_horizon: int = 8, record_states: bool = False, seed_convention: str = "dp",
+                env: str = "project") -> dict[str, Any]:
+    """One episode of `policy` from the start state of `seed` (`seed_convention`) or from `state` (exact pose), in
+    the environment `env` ('project' or 'gym-pusht'), observed as the policy reads (state, or frames)."""
+    env = make_env(env, _observation(policy))
     if state is not None:
         obs, _ = env.reset(options={"reset_to_state": state, "exact": True})
     else:
         obs, _ = env.reset(seed=seed, options={"seed_convention": seed_convention})
     _reset_policy(policy, -1 if seed is None else int(seed))
     history = [obs] * obs_horizon
-    rewards, coverage, states, actions, diags = [], [], [obs], [], []
+    rewards, coverage, states, actions, diags = [], [], [env.state()], [], []
     success_step = -1
     t = 0
     while t < max_steps and success_step < 0:
-        out = policy(np.stack(history[-obs_horizon:]))
+        out = policy(stack_history(history[-obs_horizon:]))
         if isinstance(out, tuple):
             chunk, info = out
             diags.append({k: np.asarray(v).tolist() for k, v in (info or {}).items()})
@@ -123,7 +155,7 @@ def run_episode(policy, seed: int | None = None, state=None, max_steps: int = 30
             coverage.append(info["coverage"])
             actions.append(a)
             if record_states:
-                states.append(obs)
+                states.append(env.state())
             if term:
                 success_step = t
                 break
@@ -184,21 +216,23 @@ def batchable(policy) -> bool:
 
 
 def run_episodes(policy, seeds: Sequence[int], max_steps: int = 300, obs_horizon: int = 2, action_horizon: int = 8,
-                 record_states: bool = False, seed_convention: str = "dp") -> list[dict[str, Any]]:
+                 record_states: bool = False, seed_convention: str = "dp",
+                 env: str = "project") -> list[dict[str, Any]]:
     """Episodes of `seeds` stepped in lockstep: one policy call per chunk for every running episode.
 
     Returns one dict per seed, as `run_episode` does. `policy` must be `batchable`.
     """
     seeds = [int(s) for s in seeds]
     n = len(seeds)
-    envs = [PushTEnv() for _ in seeds]
-    obs0 = [env.reset(seed=s, options={"seed_convention": seed_convention})[0] for env, s in zip(envs, seeds)]
+    envs = [make_env(env, _observation(policy)) for _ in seeds]
+    obs0 = [e.reset(seed=s, options={"seed_convention": seed_convention})[0] for e, s in zip(envs, seeds)]
     policy.reset(seed=seeds)
     hist = [[o] * obs_horizon for o in obs0]
-    rec = [dict(rewards=[], coverage=[], states=[o], actions=[], diags=[], success_step=-1, t=0) for o in obs0]
+    rec = [dict(rewards=[], coverage=[], states=[e.state()], actions=[], diags=[], success_step=-1, t=0)
+           for e in envs]
     running = list(range(n))
     while running:
-        out = policy(np.stack([np.stack(hist[i][-obs_horizon:]) for i in running]))
+        out = policy(stack_history([stack_history(hist[i][-obs_horizon:]) for i in running]))
         chunks, info = out if isinstance(out, tuple) else (out, None)
         chunks = np.asarray(chunks, dtype=float).reshape(len(running), -1, 2)
         if chunks.shape[1] == 0:
@@ -215,7 +249,7 @@ def run_episodes(policy, seeds: Sequence[int], max_steps: int = 300, obs_horizon
                 r["coverage"].append(inf["coverage"])
                 r["actions"].append(a)
                 if record_states:
-                    r["states"].append(obs)
+                    r["states"].append(envs[i].state())
                 if term:
                     r["success_step"] = r["t"]
                     break
@@ -288,7 +322,7 @@ def evaluate(policy_factory: Callable[[], Any], cfg: PushTEvalConfig | None = No
     seeds = list(cfg.seeds() if seeds is None else seeds)
     _check_seeds(seeds)
     kwargs = dict(max_steps=cfg.max_steps, obs_horizon=cfg.obs_horizon, action_horizon=cfg.action_horizon,
-                  record_states=record_states, seed_convention=cfg.seed_convention)
+                  record_states=record_states, seed_convention=cfg.seed_convention, env=cfg.env)
     t0 = time.perf_counter()
     jobs = [(s, kwargs) for s in seeds]
     n_workers = min(cfg.n_workers, len(seeds))

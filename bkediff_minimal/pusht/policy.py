@@ -42,8 +42,10 @@ from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample
 from ..errors import UserError, check_finite_array
 from ..experiments.artifacts import load_state_dict, read_state_file, save_state_dict
 from ..nets import ConditionalUnet1D, FrozenInference
+from ..nets.vision import crop_frames
 from ..training import LossFn, denoising_loss
 from .normalizer import MinMaxNormalizer
+from .observations import FrameHistory, make_encoder
 from .spec import ACTION_DIM, OBS_DIM, OBS_LIMIT, SAMPLERS, PolicySpec, make_noise
 
 
@@ -65,6 +67,35 @@ def _decode_json(t: torch.Tensor) -> dict:
     return d
 
 
+AGENT_POS_DIM = 2  # what an image policy reads of the state besides its frames: the agent's position
+
+
+class ImageConditionedUnet(nn.Module):
+    """The denoiser of an image policy: an encoder of each frame (`nets.vision`) and the ConditionalUnet1D, one
+    module, so that the optimizer, the EMA and data-parallel training see both (the encoder trains end to end).
+
+    ``forward(x, t, pixels, agent_pos)``: pixels (B, T, 3, s, s) float in [0, 1] (frames wider than the crop are
+    centre-cropped), agent_pos (B, T, 2) normalized; the global condition is the T frames' features and agent
+    positions, concatenated (B, T (feature_dim + 2)). `encode` computes it once per action chunk for the sampler.
+    """
+
+    def __init__(self, unet: ConditionalUnet1D, encoder: nn.Module, crop_size: int):
+        super().__init__()
+        self.unet, self.encoder, self.crop_size = unet, encoder, int(crop_size)
+
+    def encode(self, pixels: torch.Tensor, agent_pos: torch.Tensor) -> torch.Tensor:
+        if pixels.shape[-1] != self.crop_size:
+            pixels = crop_frames(pixels, self.crop_size)  # the centre crop (training crops before the call)
+        b, t = pixels.shape[:2]
+        # channels-last: oneDNN's faster convolution layout on CPUs (benchmarks/vision_throughput.py)
+        x = pixels.reshape(b * t, *pixels.shape[2:]).contiguous(memory_format=torch.channels_last)
+        feats = self.encoder(x).reshape(b, t, -1)
+        return torch.cat([feats, agent_pos.to(feats.dtype)], dim=-1).reshape(b, -1)
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor, pixels: torch.Tensor, agent_pos: torch.Tensor):
+        return self.unet(x, t, self.encode(pixels, agent_pos))
+
+
 class DiffusionPolicy(nn.Module):
     """A state-based diffusion policy: normalizers, the noise-prediction U-Net, the noise and the schedule.
 
@@ -78,36 +109,55 @@ class DiffusionPolicy(nn.Module):
         super().__init__()
         spec = PolicySpec(**kwargs) if spec is None else (dataclasses.replace(spec, **kwargs) if kwargs else spec)
         self.spec = spec
-        self.model = ConditionalUnet1D(ACTION_DIM, global_cond_dim=spec.obs_horizon * OBS_DIM,
-                                       diffusion_step_embed_dim=spec.diffusion_step_embed_dim,
-                                       down_dims=spec.down_dims, kernel_size=spec.kernel_size)
-        self.obs_normalizer = MinMaxNormalizer(OBS_DIM)
+        self.image = spec.obs == "image"
+        per_step = spec.feature_dim + AGENT_POS_DIM if self.image else OBS_DIM
+        unet = ConditionalUnet1D(ACTION_DIM, global_cond_dim=spec.obs_horizon * per_step,
+                                 diffusion_step_embed_dim=spec.diffusion_step_embed_dim,
+                                 down_dims=spec.down_dims, kernel_size=spec.kernel_size)
+        # a state policy's network is the U-Net itself (the recorded policies' files name it `model`)
+        self.model = (ImageConditionedUnet(unet, make_encoder(spec.encoder, spec.feature_dim), spec.crop_size)
+                      if self.image else unet)
+        self.obs_normalizer = MinMaxNormalizer(AGENT_POS_DIM if self.image else OBS_DIM)
         self.action_normalizer = MinMaxNormalizer(ACTION_DIM)
         self.register_buffer("spec_json", _encode_json(spec.to_dict()))
         self.noise = make_noise(spec)
         self.schedule = NoiseSchedule(spec.num_train_timesteps)
         self._generator: torch.Generator | None = None
-        self._frozen_model = FrozenInference(self.model)  # what `sampling_eps` calls: the same outputs, ~1.2x faster
+        # what `sampling_eps` calls: the same outputs, ~1.2x faster (an image policy's U-Net, after `encode`)
+        self._frozen_model = FrozenInference(self.model.unet if self.image else self.model)
 
     # ------------------------------------------------------------------ data plumbing
+    @property
+    def observation(self) -> str:
+        """The observation kind the policy reads ('state' or 'image', `pusht.observations`), for the evaluator."""
+        return self.spec.obs
+
     def fit_normalizers(self, states: ArrayLike, actions: ArrayLike) -> "DiffusionPolicy":
-        """Fit the min-max ranges on training data (states (N, 5), actions (N, 2), env units)."""
-        self.obs_normalizer.fit(states)
+        """Fit the min-max ranges on training data (states (N, 5), actions (N, 2), env units); an image policy
+        normalizes the agent's position (the first two state numbers) only."""
+        states = np.asarray(states)
+        self.obs_normalizer.fit(states[..., :AGENT_POS_DIM] if self.image else states)
         self.action_normalizer.fit(actions)
         return self
 
-    def condition(self, obs_norm: torch.Tensor) -> torch.Tensor:
-        """Global condition: the normalized history (B, obs_horizon, 5) flattened to (B, obs_horizon * 5)."""
-        return obs_norm.reshape(obs_norm.shape[0], -1)
+    def condition(self, obs_norm) -> tuple:
+        """The network's conditioning inputs of normalized observations: for a state policy the history
+        (B, obs_horizon, 5) flattened to (B, obs_horizon * 5); for an image policy (a `FrameHistory`) the frames
+        as floats in [0, 1] and the agent positions, which the network encodes."""
+        if self.image:
+            return obs_norm.pixels.float() / 255.0, obs_norm.agent_pos
+        return (obs_norm.reshape(obs_norm.shape[0], -1),)
 
-    def eps(self, x: torch.Tensor, t: torch.Tensor, obs_norm: torch.Tensor) -> torch.Tensor:
+    def eps(self, x: torch.Tensor, t: torch.Tensor, obs_norm) -> torch.Tensor:
         """Predicted noise eta_hat for noisy normalized chunks x (B, pred_horizon, 2) at steps t (B,)."""
-        return self.noise_from_output(self.model(x, t, self.condition(obs_norm)))
+        return self.noise_from_output(self.model(x, t, *self.condition(obs_norm)))
 
     def sampling_eps(self, x: torch.Tensor, t: torch.Tensor, obs_norm: torch.Tensor) -> torch.Tensor:
         """`eps` as the samplers call it, without gradients: the same values, through the frozen copy of the network
         (`nets.frozen`: the same bits, without the Python cost of ~100 modules per call)."""
-        return self.noise_from_output(self._frozen_model(x, t, self.condition(obs_norm)))
+        if self.image:  # the samplers pass the encoded condition (`sample`)
+            return self.noise_from_output(self._frozen_model(x, t, obs_norm))
+        return self.noise_from_output(self._frozen_model(x, t, *self.condition(obs_norm)))
 
     def noise_from_output(self, out: torch.Tensor) -> torch.Tensor:
         """eta_hat from the network's output: itself ('eta') or L xi_hat ('xi', see `PolicySpec.prediction`)."""
@@ -120,10 +170,17 @@ class DiffusionPolicy(nn.Module):
         `model`; a `DistributedDataParallel` wrapper of it when data parallel)."""
         net = self.model if net is None else net
         cond = self.condition(obs_norm)
-        return denoising_loss(lambda xt, tt: self.noise_from_output(net(xt, tt, cond)), x0, t, eta, self.schedule,
+        return denoising_loss(lambda xt, tt: self.noise_from_output(net(xt, tt, *cond)), x0, t, eta, self.schedule,
                               loss_fn)
 
-    def _obs_batch(self, obs_history) -> tuple[torch.Tensor, bool]:
+    def _obs_batch(self, obs_history) -> tuple[torch.Tensor | FrameHistory, bool]:
+        """Observation histories as a batch (a tensor, or a `FrameHistory` of raw positions) and whether one
+        history was given; a history of the wrong kind or shape is refused in one line."""
+        if self.image:
+            return self._frame_batch(obs_history)
+        if isinstance(obs_history, dict):
+            raise ValueError(f"this policy reads state observations, obs_history of shape ({self.spec.obs_horizon}, "
+                             f"{OBS_DIM}); got a dict of {sorted(obs_history)} (frames are for image policies)")
         obs = torch.as_tensor(np.asarray(obs_history, dtype=np.float32))
         single = obs.ndim == 2
         if single:
@@ -134,6 +191,35 @@ class DiffusionPolicy(nn.Module):
         if not (torch.isfinite(obs).all() and obs.abs().max() <= OBS_LIMIT):  # else the actions come out NaN
             check_finite_array("obs_history", obs.numpy(), OBS_LIMIT, what="observation")
         return obs, single
+
+    def _frame_batch(self, obs_history) -> tuple[FrameHistory, bool]:
+        T, s = self.spec.obs_horizon, self.spec.image_size
+        if not isinstance(obs_history, dict) or set(obs_history) != {"pixels", "agent_pos"}:
+            got = f"a dict of {sorted(obs_history)}" if isinstance(obs_history, dict) else \
+                f"an array of shape {np.shape(obs_history)}"
+            raise ValueError(f"this policy reads images: obs_history must be a dict of 'pixels' ({T}, {s}, {s}, 3) "
+                             f"uint8 and 'agent_pos' ({T}, 2) (or each with a leading batch axis); got {got}")
+        px, pos = np.asarray(obs_history["pixels"]), np.asarray(obs_history["agent_pos"], dtype=np.float32)
+        single = px.ndim == 4
+        if single:
+            px, pos = px[None], pos[None]
+        if px.ndim != 5 or px.shape[1:] != (T, s, s, 3):
+            raise ValueError(f"obs_history['pixels'] must have shape ({T}, {s}, {s}, 3) or (B, {T}, {s}, {s}, 3), got "
+                             f"{px.shape}")
+        if px.dtype != np.uint8:
+            raise ValueError(f"obs_history['pixels'] must be uint8 frames (0-255, as the camera gives), got {px.dtype}")
+        if pos.shape != (px.shape[0], T, AGENT_POS_DIM):
+            raise ValueError(f"obs_history['agent_pos'] must have shape ({px.shape[0]}, {T}, 2) beside pixels of "
+                             f"shape {px.shape}, got {pos.shape}")
+        if not (np.isfinite(pos).all() and np.abs(pos).max() <= OBS_LIMIT):
+            check_finite_array("obs_history['agent_pos']", pos, OBS_LIMIT, what="agent position")
+        return FrameHistory(torch.from_numpy(px).permute(0, 1, 4, 2, 3), torch.from_numpy(pos)), single
+
+    def normalized_observations(self, obs: torch.Tensor | FrameHistory) -> torch.Tensor | FrameHistory:
+        """Observations in the network's units: states (or an image history's agent positions) in [-1, 1]."""
+        if self.image:
+            return FrameHistory(obs.pixels, self.obs_normalizer.normalize(obs.agent_pos))
+        return self.obs_normalizer.normalize(obs)
 
     # ------------------------------------------------------------------ inference
     @torch.no_grad()
@@ -152,14 +238,16 @@ class DiffusionPolicy(nn.Module):
         if sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
         obs, _ = self._obs_batch(obs_history)
-        obs_n = self.obs_normalizer.normalize(obs)
-        B = obs.shape[0]
+        obs_n = self.normalized_observations(obs)
+        B = len(obs)
         shape = (B, self.spec.pred_horizon, ACTION_DIM)
         model = self.sampling_eps
         clip = self.spec.clip_sample or None  # 0 means not clipped (the samplers' None), never clamp(-0, 0)
         was_training = self.training
         self.eval()
         try:
+            if self.image:  # frames are encoded once per chunk, not once per reverse step
+                obs_n = self.model.encode(*self.condition(obs_n))
             if sampler == "ddpm" and n_inf == self.spec.num_train_timesteps:
                 out = ddpm_sample(model, shape, self.noise, self.schedule, cond=obs_n, generator=generator,
                                   clip_sample=clip, return_chain=return_chain)
@@ -218,9 +306,9 @@ class DiffusionPolicy(nn.Module):
         gen = self._generator
         if isinstance(gen, list):
             obs, single = self._obs_batch(obs_history)
-            if single or obs.shape[0] != len(gen):
+            if single or len(obs) != len(gen):
                 raise ValueError(f"the policy was reset for a batch of {len(gen)} episodes, got observations of "
-                                 f"shape {tuple(obs.shape)}")
+                                 f"{len(obs)} histories")
         return gen
 
     def predict_action_with_info(self, obs_history: ArrayLike, generator: torch.Generator | None = None,
@@ -271,7 +359,7 @@ class DiffusionPolicy(nn.Module):
         differ; a tensor of the wrong shape raises ValueError naming the tensor (`load_state_dict`).
         """
         other = self.read_spec(path)
-        mine, theirs = self.spec.to_dict(), other.to_dict()
+        mine, theirs = dataclasses.asdict(self.spec), dataclasses.asdict(other)
         diff = [k for k in mine if k not in ("meta", "sampler", "num_inference_steps", "ddim_eta")
                 and mine[k] != theirs[k]]
         if diff:
@@ -280,7 +368,7 @@ class DiffusionPolicy(nn.Module):
         # the stored bytes may differ in length (meta, fields added since): take the file's own
         self.spec_json = torch.load(path, map_location="cpu", weights_only=True)["spec_json"]
         load_state_dict(self, path)
-        self.spec_json = _encode_json(mine)
+        self.spec_json = _encode_json(self.spec.to_dict())
         return self
 
     def extra_repr(self) -> str:

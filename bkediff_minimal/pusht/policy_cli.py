@@ -22,6 +22,7 @@ from pathlib import Path
 
 from ..errors import IncompleteRun, InputFileError, UserError, check_int, check_number, check_output_path
 from .cli_checks import PROFILES, check_eval_args, check_policy_file
+from .kinds import ENCODERS, OBSERVATIONS
 
 MAX_TRAIN_STEPS = 10_000_000
 SEED_MAX = 2**31 - 1
@@ -34,6 +35,11 @@ def _train_args(p: argparse.ArgumentParser) -> None:
                         "(default white-mse)")
     p.add_argument("--profile", default=None, choices=PROFILES,
                    help="size of the run (default: BKEDIFF_PROFILE, else book)")
+    p.add_argument("--obs", default="state", choices=OBSERVATIONS,
+                   help="what the policy observes: 'state' (5 numbers, default) or 'image' (camera frames and the "
+                        "agent's position, the paper's setting)")
+    p.add_argument("--encoder", default=None, choices=ENCODERS,
+                   help="image encoder (with --obs image; default small-cnn, the paper's resnet18)")
     p.add_argument("--out", default="policy.pt", help="where to write the trained policy (default policy.pt)")
     p.add_argument("--workdir", default=None, help="checkpoint folder (default <out>.work)")
     p.add_argument("--seed", type=int, default=None, help="training seed (default 0)")
@@ -71,6 +77,12 @@ def _check_arm(arm: str, alpha: float) -> None:
 def _check_train_args(args: argparse.Namespace) -> dict:
     """Overrides of the config from the arguments, each checked (the numbers before torch is imported)."""
     ov = dict(arm=args.arm)
+    if args.obs != "state":
+        ov["obs"] = args.obs
+    if args.encoder is not None:
+        if args.obs != "image":
+            raise UserError("an encoder is for image policies", "--encoder", args.encoder, "--obs image beside it")
+        ov["encoder"] = args.encoder
     if args.alpha is not None:
         ov["alpha"] = check_number("--alpha", args.alpha, 0.0, 1.0)
     if args.seed is not None:
@@ -200,6 +212,14 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed-start", type=int, default=None, help="first seed (default: the evaluation seeds 100000)")
     p.add_argument("--sampler", choices=("ddpm", "ddim"), default=None, help="default: the policy's (ddpm)")
     p.add_argument("--inference-steps", type=int, default=None, help="reverse steps (DDIM; default the policy's)")
+    p.add_argument("--env", default="project", choices=("project", "gym-pusht"),
+                   help="where the episodes run: the project's environment (default) or gym-pusht's own "
+                        "gym_pusht/PushT-v0 (pixels for image policies, state for state policies)")
+    p.add_argument("--seed-convention", default="dp", choices=("dp", "gym"),
+                   help="start states: Diffusion Policy's legacy draw (dp, default) or gym-pusht's reset(seed) (gym)")
+    p.add_argument("--batch", type=int, default=1,
+                   help="episodes stepped in lockstep per worker, one batched policy call per chunk (default 1: one "
+                        "by one; the score moves only by floating-point rounding in the batched network)")
     p.add_argument("--out", default=None, help="write the summary JSON here")
 
 
@@ -211,6 +231,7 @@ def _eval_run(args: argparse.Namespace) -> int:
     spec = check_policy_file("--policy", args.policy)
     if args.inference_steps is not None:
         check_int("--inference-steps", args.inference_steps, 1, spec.num_train_timesteps)
+    check_int("--batch", args.batch, 1, 10_000)
     if spec.meta.get("partial"):
         p = spec.meta["partial"]
         print(f"warning: {args.policy} is a partly trained policy (step {p.get('step')} of {p.get('steps')})",
@@ -221,10 +242,12 @@ def _eval_run(args: argparse.Namespace) -> int:
 
     factory = policy_factory(args.policy, sampler=args.sampler, num_inference_steps=args.inference_steps)
     cfg = PushTEvalConfig(n_episodes=n, max_steps=steps, n_workers=workers,
-                          seed_start=EVAL_SEED_START if seed is None else seed)
+                          seed_start=EVAL_SEED_START if seed is None else seed, batch_size=args.batch,
+                          env=args.env, seed_convention=args.seed_convention)
     res = evaluate(factory, cfg, desc="pusht-policy-eval")
     keys = ("mean_score", "success_rate", "n_episodes", "wall_s", "episodes_per_minute")
     summary = {k: res[k] for k in keys}
+    summary.update(env=args.env, seed_convention=args.seed_convention, batch=args.batch, observation=spec.obs)
     summary["max_reward"] = [round(float(x), 4) for x in res["max_reward"]]
     print(json.dumps(summary, indent=1))
     if out is not None:

@@ -6,6 +6,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from ..noise import ColoredNoise, GaussianNoise, WhiteNoise
+from .kinds import ENCODERS, OBSERVATIONS
 
 OBS_DIM = 5  # [agent_x, agent_y, block_x, block_y, block_angle]
 ACTION_DIM = 2  # commanded agent position
@@ -35,6 +36,10 @@ class PolicySpec:
         of the 'xi' parameterization is the plain MSE on xi: the same minimiser, but the output-space Hessian is
         the identity instead of C^{-1} (condition number 1 instead of lambda_max / lambda_min ~ 1,700 for
         t_p = 16, l = 0.3). With white noise both are the same model.
+    obs : what the policy observes (`pusht.observations`): 'state' (the 5 numbers; the default) or 'image'
+        (image_size x image_size RGB frames of gym-pusht's camera and the agent's position, the paper's setting).
+        An image policy encodes each frame with `encoder` ('small-cnn' or 'resnet18', `nets.vision`) to
+        `feature_dim` features, centre-cropped to `crop_size` (random crops in training), trained end to end.
     """
 
     obs_horizon: int = 2
@@ -53,6 +58,11 @@ class PolicySpec:
     ddim_eta: float = 0.0
     clip_sample: float = 1.0
     prediction: str = "eta"
+    obs: str = "state"
+    encoder: str = "small-cnn"
+    image_size: int = 96
+    crop_size: int = 84
+    feature_dim: int = 64
     meta: dict = field(default_factory=dict)  # free plain data (e.g. the training config)
 
     def __post_init__(self):
@@ -79,6 +89,14 @@ class PolicySpec:
         c = self.clip_sample
         if isinstance(c, bool) or not isinstance(c, (int, float)) or not 0 <= c <= float("inf"):
             raise ValueError(f"clip_sample must be a number in [0, inf] (0: no clipping), got {c!r}")
+        if self.obs not in OBSERVATIONS:
+            raise ValueError(f"obs must be one of {OBSERVATIONS}, got {self.obs!r}")
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"encoder must be one of {ENCODERS}, got {self.encoder!r}")
+        for name, lo, hi in (("image_size", 16, 512), ("crop_size", 8, self.image_size), ("feature_dim", 1, 4096)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
         if self.noise not in NOISE_KINDS:
             raise ValueError(f"noise must be one of {NOISE_KINDS}, got {self.noise!r}")
         if self.prediction not in PREDICTIONS:
@@ -97,8 +115,13 @@ class PolicySpec:
                              f"{self.pred_horizon - self.obs_horizon + 1}], got {self.action_horizon}")
 
     def to_dict(self) -> dict:
+        """The spec as JSON data; a state policy's omits the image fields (its files predate them)."""
         d = dataclasses.asdict(self)
         d["down_dims"] = list(self.down_dims)
+        if self.obs == "state":
+            for name in IMAGE_FIELDS:
+                if d[name] == _DEFAULTS[name]:
+                    del d[name]
         return d
 
     @classmethod
@@ -108,6 +131,10 @@ class PolicySpec:
         if unknown:
             raise ValueError(f"unknown PolicySpec field(s) {sorted(unknown)}")
         return cls(**d)
+
+
+IMAGE_FIELDS = ("obs", "encoder", "image_size", "crop_size", "feature_dim")
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(PolicySpec)}
 
 
 def make_noise(spec: PolicySpec) -> GaussianNoise:

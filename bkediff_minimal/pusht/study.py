@@ -72,7 +72,7 @@ def training_flops_per_sample(policy: DiffusionPolicy, batch: int = 16) -> float
     x = torch.randn(batch, spec.pred_horizon, 2)
     t = torch.randint(0, spec.num_train_timesteps, (batch,))
     c = torch.randn(batch, spec.obs_horizon, 5)
-    flops = count_flops(lambda: ((policy.noise_from_output(model(x, t, policy.condition(c))) - x) ** 2).mean()
+    flops = count_flops(lambda: ((policy.noise_from_output(model(x, t, *policy.condition(c))) - x) ** 2).mean()
                         .backward())
     model.zero_grad(set_to_none=True)
     return flops / batch

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import hashlib
 import json
 import math
 import re
@@ -52,7 +51,9 @@ from ..experiments.progress import progress
 from ..kernels import matern_gram, time_grid
 from ..losses import loss_by_name, mse_loss
 from ..training import adamw, cosine_lr, draw_steps_and_noise, optimizer_step
-from .dataset import load
+from .dataset import fingerprint as dataset_fingerprint, load
+from .frames import demonstration_frames
+from .observations import WindowFrames
 from .policy import DiffusionPolicy
 from .spec import PolicySpec
 from .window_dataset import PushTWindowDataset
@@ -86,7 +87,8 @@ def parse_arm(arm: str, alpha: float = 0.5) -> dict:
 # and the prediction, and `policy_spec` writes meta. Fields the recorded configs predate enter a config's JSON (its
 # cache key and recorded form) only when set away from their default, so recorded configs keep their keys.
 SPEC_FIELDS = tuple(f.name for f in dataclasses.fields(PolicySpec) if f.name not in ("noise", "prediction", "meta"))
-SPEC_FIELDS_SINCE_RECORDS = ("nu", "ddim_eta", "clip_sample")
+SPEC_FIELDS_SINCE_RECORDS = ("nu", "ddim_eta", "clip_sample", "obs", "encoder", "image_size", "crop_size",
+                             "feature_dim")
 _SpecFields = dataclasses.make_dataclass(
     "_SpecFields", [(f.name, f.type, dataclasses.field(default=f.default)) for f in dataclasses.fields(PolicySpec)
                     if f.name in SPEC_FIELDS], frozen=True)
@@ -213,14 +215,6 @@ def load_demonstrations(path: str | Path | None = None) -> dict:
     return load(Path(path) if path else None)
 
 
-def dataset_fingerprint(data: dict) -> str:
-    """SHA-256 (16 hex) of the arrays a policy trains on (part of the artifact key)."""
-    h = hashlib.sha256()
-    for k in ("states", "actions", "episode_ends"):
-        h.update(np.ascontiguousarray(data[k]).tobytes())
-    return h.hexdigest()[:16]
-
-
 @dataclass
 class TrainResult:
     policy: DiffusionPolicy  # with the EMA weights
@@ -243,18 +237,29 @@ def _validate(model, policy, val, loss_fn) -> tuple[float, float]:
     for i in range(0, len(x0), 512):
         sl = slice(i, i + 512)
         xt, _ = q_sample(x0[sl], t[sl], policy.noise, policy.schedule, eta=eta[sl])
-        eh = policy.noise_from_output(model(xt, t[sl], policy.condition(obs[sl])))
+        eh = policy.noise_from_output(model(xt, t[sl], *policy.condition(obs[sl])))
         out_loss += float(loss_fn(eh, eta[sl])) * len(eh)
         out_mse += float(mse_loss(eh, eta[sl])) * len(eh)
         n += len(eh)
     return out_loss / n, out_mse / n
 
 
-def validation_draw(cfg: PolicyTrainConfig, policy: DiffusionPolicy, val_ds: PushTWindowDataset):
+def observations(policy: DiffusionPolicy, ds: PushTWindowDataset, frames=None):
+    """The windows' observations in the network's units, indexable by window: for a state policy the normalized
+    histories (n, obs_horizon, 5); for an image policy a `WindowFrames` over `frames` (the buffer's frames)."""
+    if not policy.image:
+        return policy.obs_normalizer.normalize(ds.obs)
+    if frames is None:
+        raise ValueError("an image policy trains on frames: pass the buffer's frames (frames.demonstration_frames)")
+    return WindowFrames(frames, ds.obs_rows, policy.obs_normalizer.normalize(ds.obs[..., :2]), policy.spec.crop_size)
+
+
+def validation_draw(cfg: PolicyTrainConfig, policy: DiffusionPolicy, val_ds: PushTWindowDataset, frames=None):
     """The fixed validation draw (obs, x0, t, eta): the same windows, steps and white xi for every arm (eta = L xi
-    for the arm's noise), normalized with `policy`'s normalizers."""
+    for the arm's noise), normalized with `policy`'s normalizers (frames: centre crops)."""
     gv = torch.Generator().manual_seed(10_007 + cfg.split_seed)
-    vo, va = val_ds.normalized(policy.obs_normalizer, policy.action_normalizer)
+    vo = observations(policy, val_ds, frames)
+    va = policy.action_normalizer.normalize(val_ds.action)
     pick = torch.randperm(len(val_ds), generator=gv)[: cfg.n_val_windows]
     vt = torch.randint(0, cfg.num_train_timesteps, (len(pick),), generator=gv)
     vxi = torch.randn((len(pick), cfg.pred_horizon, 2), generator=gv)
@@ -279,7 +284,8 @@ def per_mode_error(policy: DiffusionPolicy, cfg: PolicyTrainConfig, data: dict |
     _, val_eps = split_episodes(len(ends), cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
     val_ds = PushTWindowDataset(data["states"], data["actions"], ends, val_eps, obs_horizon=cfg.obs_horizon,
                                 pred_horizon=cfg.pred_horizon, action_horizon=cfg.action_horizon)
-    obs, x0, t, eta = validation_draw(cfg, policy, val_ds)
+    frames = demonstration_frames(data, show_progress=False) if policy.image else None
+    obs, x0, t, eta = validation_draw(cfg, policy, val_ds, frames)
     policy.eval()
     errs = []
     for i in range(0, len(x0), 512):
@@ -343,15 +349,23 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     torch.manual_seed(cfg.seed)  # network initialization
     policy = DiffusionPolicy(cfg.policy_spec())
     policy.fit_normalizers(train_ds.states, train_ds.actions)
-    obs_n, act_n = train_ds.normalized(policy.obs_normalizer, policy.action_normalizer)
+    frames = demonstration_frames(data, show_progress=show_progress and ctx.is_main) if policy.image else None
+    obs_n = observations(policy, train_ds, frames)
+    act_n = policy.action_normalizer.normalize(train_ds.action)
     loss_fn = loss_by_name(arm["loss"], policy.noise, arm["alpha"] if arm["loss"] == "mixed" else None)
 
-    val = validation_draw(cfg, policy, val_ds)
+    val = validation_draw(cfg, policy, val_ds, frames)
     pick = val[0]
     if dev.type != "cpu":
         policy.to(dev)
-        obs_n, act_n = obs_n.to(dev), act_n.to(dev)
+        act_n = act_n.to(dev)
+        obs_n = obs_n if policy.image else obs_n.to(dev)  # frames stay in memory; each batch is moved
         val = tuple(v.to(dev) for v in val)
+    # an image policy's random crops: their own generator, so the steps and noise draws are the state arms'
+    crop_gen = torch.Generator().manual_seed(cfg.seed + 2) if policy.image else None
+
+    def obs_batch(idx):
+        return obs_n.batch(idx, crop_gen).to(dev) if policy.image else obs_n[idx]
 
     model = policy.model
     ema = copy.deepcopy(model).requires_grad_(False) if ctx.is_main else None  # the EMA lives on rank 0
@@ -382,6 +396,8 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
             opt.load_state_dict(state["optimizer"])
             sched.load_state_dict(state["scheduler"])
             gen.set_state(state["generator"])
+            if crop_gen is not None:
+                crop_gen.set_state(state["crop_generator"])
             history = {k: list(state["history"].get(k, [])) for k in HISTORY_KEYS}
             acc = [float(state["acc"][0]), int(state["acc"][1])]
             wall0 = float(state["wall_s"])
@@ -403,8 +419,9 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     def save_ckpt(k: int, wall: float) -> None:
         if not ctx.is_main:
             return
+        extra = {} if crop_gen is None else {"crop_generator": crop_gen.get_state()}
         ckpt.save(k, model=model, ema=ema, optimizer=opt.state_dict(), scheduler=sched.state_dict(),
-                  generator=gen.get_state(), history=history, acc=list(acc), wall_s=wall, config=cfg_json)
+                  generator=gen.get_state(), history=history, acc=list(acc), wall_s=wall, config=cfg_json, **extra)
 
     stop = cfg.steps if max_steps_this_call is None else min(cfg.steps, step + int(max_steps_this_call))
     t_start = time.perf_counter()
@@ -422,7 +439,7 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
         t, eta = draw_steps_and_noise(len(idx), (len(idx), *act_n.shape[1:]), policy.noise, policy.schedule,
                                       generator=gen, dtype=act_n.dtype)
         idx, t, eta = idx[rows], t[rows].to(dev), eta[rows].to(dev)  # this rank's shard (all rows for one rank)
-        loss = policy.compute_loss(act_n[idx], obs_n[idx], t, eta, loss_fn, net=net)
+        loss = policy.compute_loss(act_n[idx], obs_batch(idx), t, eta, loss_fn, net=net)
         optimizer_step(loss, opt, sched)
         if ema is not None:
             ema_update(ema, model, ema_decay(k, cfg.ema_power, cfg.ema_max))

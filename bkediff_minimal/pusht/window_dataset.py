@@ -20,7 +20,8 @@ class PushTWindowDataset:
         obs_horizon - 1 before and action_horizon - 1 after each episode.
 
     ``obs`` is (n, obs_horizon, 5) and ``action`` (n, pred_horizon, 2), in env units; `normalized(obs_norm,
-    act_norm)` returns the same pairs mapped to [-1, 1].
+    act_norm)` returns the same pairs mapped to [-1, 1]. ``obs_rows`` (n, obs_horizon) are the rows of the
+    original buffer that each window observes (for image policies, the frames to gather: `observations`).
     """
 
     def __init__(self, states, actions, episode_ends, episodes=None, obs_horizon: int = 2, pred_horizon: int = 16,
@@ -49,6 +50,8 @@ class PushTWindowDataset:
         self.indices = window_indices(sub_ends, pred_horizon, pad_before=obs_horizon - 1, pad_after=action_horizon - 1)
         self.states, self.actions = states[sel], actions[sel]
         self.obs = torch.from_numpy(gather_windows(self.states, self.indices, pred_horizon)[:, :obs_horizon].copy())
+        # the buffer rows of each window's observation steps (padding repeats a row): where its frames are
+        self.obs_rows = gather_windows(sel, self.indices, pred_horizon)[:, :obs_horizon].copy()
         self.action = torch.from_numpy(gather_windows(self.actions, self.indices, pred_horizon))
 
     def __len__(self) -> int:

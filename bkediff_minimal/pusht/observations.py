@@ -1,0 +1,76 @@
+"""Observation kinds of a PushT policy: the 5-number state, or camera frames with the agent's position.
+
+A policy's `PolicySpec.obs` names its kind; everything else (the denoiser, the arms, training, sampling, the
+evaluator) is shared. For ``'image'`` (the paper's setting, setup P15), one observation is gym-pusht's
+``obs_type="pixels_agent_pos"``: ``{"pixels": (96, 96, 3) uint8, "agent_pos": (2,)}`` (`pusht.camera`), and a
+history stacks each entry over the last obs_horizon steps, ``{"pixels": (T, 96, 96, 3), "agent_pos": (T, 2)}``.
+
+`FrameHistory` is a batch of such histories as the network takes them (frames as uint8 (B, T, 3, H, W), the agent
+positions normalized); `WindowFrames` serves the training windows' frames from one buffer of rendered frames,
+indexed per window (each frame is stored once, not once per window that sees it), with the random crop.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..nets.vision import ResNet18Encoder, SmallCNNEncoder, crop_frames
+from .kinds import ENCODERS, ENV_OBS_TYPE, OBSERVATIONS
+
+__all__ = ["ENCODERS", "ENV_OBS_TYPE", "OBSERVATIONS", "FrameHistory", "WindowFrames", "make_encoder"]
+
+
+def make_encoder(name: str, feature_dim: int = 64) -> nn.Module:
+    """The image encoder called `name` (one of `kinds.ENCODERS`): `nets.vision.SmallCNNEncoder` or
+    `nets.vision.ResNet18Encoder`."""
+    if name == "small-cnn":
+        return SmallCNNEncoder(feature_dim)
+    if name == "resnet18":
+        return ResNet18Encoder(feature_dim)
+    raise ValueError(f"encoder={name!r}; expected one of {ENCODERS}")
+
+
+@dataclass
+class FrameHistory:
+    """A batch of image histories: ``pixels`` (B, T, 3, H, W) uint8 and ``agent_pos`` (B, T, 2) normalized."""
+
+    pixels: torch.Tensor
+    agent_pos: torch.Tensor
+
+    def __len__(self) -> int:
+        return self.agent_pos.shape[0]
+
+    def __getitem__(self, i) -> "FrameHistory":
+        return FrameHistory(self.pixels[i], self.agent_pos[i])
+
+    def to(self, device) -> "FrameHistory":
+        return FrameHistory(self.pixels.to(device), self.agent_pos.to(device))
+
+
+class WindowFrames:
+    """The image observations of a set of training windows, gathered per batch from one frame buffer.
+
+    frames (N, H, W, 3) uint8: a frame per buffer row; rows (n, T): the buffer rows of each window's observation
+    steps; agent_pos (n, T, 2): the normalized agent positions. ``batch(idx, generator)`` returns the
+    `FrameHistory` of windows `idx`, each frame cropped to `crop` at a random offset from `generator` (training), or
+    the whole frame when `generator` is None (the policy then takes the centre crop).
+    """
+
+    def __init__(self, frames: np.ndarray, rows: np.ndarray, agent_pos: torch.Tensor, crop: int):
+        self.frames, self.rows, self.agent_pos, self.crop = frames, np.asarray(rows), agent_pos, int(crop)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def batch(self, idx, generator: torch.Generator | None = None) -> FrameHistory:
+        idx = np.asarray(idx)
+        px = torch.from_numpy(np.ascontiguousarray(self.frames[self.rows[idx]])).permute(0, 1, 4, 2, 3)
+        if generator is not None:
+            px = crop_frames(px, self.crop, generator)
+        return FrameHistory(px, self.agent_pos[torch.as_tensor(idx)])
+
+    def __getitem__(self, idx) -> FrameHistory:
+        return self.batch(idx)
