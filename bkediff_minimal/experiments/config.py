@@ -63,9 +63,15 @@ class ExperimentConfig:
         return name
 
     @classmethod
+    def sizes(cls, profile: str, overrides: dict) -> dict:
+        """The fields `profile` sets (``SIZES[profile]``); a config whose sizes depend on an override (an image
+        policy's on ``obs='image'``) says so here."""
+        return cls.SIZES[profile]
+
+    @classmethod
     def for_profile(cls, profile: str | None = None, **overrides):
         """The config of `profile` (default: the current one), with keyword overrides applied last."""
-        sizes = dict(cls.SIZES[cls.resolve_profile(profile)])
+        sizes = dict(cls.sizes(cls.resolve_profile(profile), overrides))
         sizes.update(overrides)
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = set(sizes) - names

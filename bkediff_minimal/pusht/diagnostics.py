@@ -36,6 +36,8 @@ from ..residual import (
     reverse_residual,
     trace_directions,
 )
+from .env import PushTEnv
+from .observations import FrameHistory, as_observations, cat_observations
 
 
 def call_steps(length: int, action_horizon: int) -> np.ndarray:
@@ -67,6 +69,44 @@ def call_inputs(states: np.ndarray, actions: np.ndarray, length: int, obs_horizo
     hist = np.stack([states[np.clip(np.arange(k - lo, k + 1), 0, None)] for k in ks])
     idx = np.clip(np.arange(pred_horizon)[None, :] + ks[:, None] - lo, 0, length - 1)
     return ks, hist, actions[idx]
+
+
+REPLAY_ATOL = 1e-3  # px: a replayed state against the recorded one (stored as float32, ~3e-5 px at 500 px)
+
+
+def call_frames(episode: dict, obs_horizon: int = 2, action_horizon: int = 8) -> FrameHistory:
+    """The image histories (raw `FrameHistory`, one per policy call) an image policy saw along a recorded rollout.
+
+    Frames are not stored with a rollout (0.7 GB for 50 episodes of 400 steps); they are made again by replaying
+    it: the start state of ``episode["seed"]`` (``episode.get("seed_convention", "dp")``) and the executed actions
+    (float32 network outputs, so stored without loss), in the project's environment, whose physics is
+    deterministic. The replayed states must match ``episode["states"]`` within `REPLAY_ATOL`, else ValueError.
+    """
+    L = int(episode["length"])
+    states, actions = np.asarray(episode["states"], float), np.asarray(episode["actions"], float)
+    env = PushTEnv(obs_type="pixels_agent_pos")
+    obs, _ = env.reset(seed=int(episode["seed"]), options={"seed_convention": episode.get("seed_convention", "dp")})
+    pix, pos = [obs["pixels"]], [obs["agent_pos"]]
+    for k in range(L):
+        gap = float(np.max(np.abs(env.state()[:4] - states[k, :4])))
+        if gap > REPLAY_ATOL:
+            raise ValueError(f"episode of seed {int(episode['seed'])} replays to another state at step {k}: {gap:.3g} "
+                             f"px from the recorded one (tolerance {REPLAY_ATOL:g})")
+        obs, *_ = env.step(actions[k])
+        pix.append(obs["pixels"])
+        pos.append(obs["agent_pos"])
+    ks = call_steps(L, action_horizon)
+    lo = obs_horizon - 1
+    idx = np.stack([np.clip(np.arange(k - lo, k + 1), 0, None) for k in ks])
+    return FrameHistory(torch.from_numpy(np.stack(pix)[idx]).permute(0, 1, 4, 2, 3),
+                        torch.from_numpy(np.stack(pos)[idx].astype(np.float32)))
+
+
+def _call_histories(policy, episode: dict, oh: int, ah: int):
+    """(steps, histories, chunks) of a rollout's calls: states for a state policy, replayed frames for an image one."""
+    ks, hist, chunks = call_inputs(episode["states"], episode["actions"], int(episode["length"]), oh,
+                                   policy.spec.pred_horizon, ah)
+    return ks, (call_frames(episode, oh, ah) if policy.image else hist), chunks
 
 
 def residuals_at(policy, obs: np.ndarray, chunks: np.ndarray, steps: Sequence[int] = (10, 50), probes: int = 4,
@@ -101,7 +141,7 @@ def residuals_of_episodes(policy, items: Sequence[tuple], steps: Sequence[int] =
     kind, n_pr = ("exact", 8) if probes == 0 else ("gaussian", int(probes))
     obs_t, xts, z_rev, z_fwd, sizes = [], {t: [] for t in steps}, {t: [] for t in steps}, {t: [] for t in steps}, []
     for obs, chunks, seed in items:  # every random draw of one episode, in residuals_at's order
-        o = policy.obs_normalizer.normalize(torch.as_tensor(np.asarray(obs), dtype=torch.float32))
+        o = policy.normalized_observations(as_observations(obs))
         x0 = policy.action_normalizer.normalize(torch.as_tensor(np.asarray(chunks), dtype=torch.float32))
         M, d = len(x0), x0.shape[-1]
         gen = torch.Generator().manual_seed(int(seed))
@@ -112,9 +152,9 @@ def residuals_of_episodes(policy, items: Sequence[tuple], steps: Sequence[int] =
                 zs[t].append(trace_directions(noise, d, kind, n_pr, gen, xt.dtype)[:, None].expand(-1, M, -1, -1))
         obs_t.append(o)
         sizes.append(M)
-    obs_t = torch.cat(obs_t)
+    eps, cond = policy.conditioned_eps(cat_observations(obs_t))  # an image policy's frames encoded once
     keys = ("rev", "rev_cm", "fwd") if forward else ("rev", "rev_cm")
-    out = {k: np.zeros((len(obs_t), len(steps))) for k in keys}
+    out = {k: np.zeros((len(cond), len(steps))) for k in keys}
     was = policy.training
     policy.eval()
     try:
@@ -123,7 +163,7 @@ def residuals_of_episodes(policy, items: Sequence[tuple], steps: Sequence[int] =
             zf = torch.cat(z_fwd[t], dim=1) if forward else None
             for i in range(0, len(xt), int(rows_per_call)):
                 sl = slice(i, i + int(rows_per_call))
-                eps_s = continuous_eps(policy.eps, sch, cond=obs_t[sl])
+                eps_s = continuous_eps(eps, sch, cond=cond[sl])
                 s = sch.s[t].float().expand(xt[sl].shape[0])
                 R = reverse_residual(eps_s, xt[sl], s, noise, probes=kind, n_probes=n_pr,
                                      directions=zr[:, sl]).detach()
@@ -151,8 +191,7 @@ def episode_residuals(policy, episode: dict, steps: Sequence[int] = (10, 50), pr
     spec = policy.spec
     oh = spec.obs_horizon if obs_horizon is None else obs_horizon
     ah = spec.action_horizon if action_horizon is None else action_horizon
-    ks, hist, chunks = call_inputs(episode["states"], episode["actions"], int(episode["length"]), oh,
-                                   spec.pred_horizon, ah)
+    ks, hist, chunks = _call_histories(policy, episode, oh, ah)
     out = residuals_at(policy, hist, chunks, steps, probes, seed, forward=forward)
     out["k"] = ks
     return out
@@ -165,8 +204,7 @@ def episodes_residuals(policy, episodes: Sequence[dict], seeds: Sequence[int], s
     if len(seeds) != len(episodes):
         raise ValueError(f"need one seed per episode, got {len(seeds)} seeds for {len(episodes)} episodes")
     spec = policy.spec
-    calls = [call_inputs(e["states"], e["actions"], int(e["length"]), spec.obs_horizon, spec.pred_horizon,
-                         spec.action_horizon) for e in episodes]
+    calls = [_call_histories(policy, e, spec.obs_horizon, spec.action_horizon) for e in episodes]
     out = residuals_of_episodes(policy, [(hist, chunks, s) for (_, hist, chunks), s in zip(calls, seeds)], steps,
                                 probes, forward, rows_per_call)
     for r, (ks, _, _) in zip(out, calls):

@@ -20,7 +20,8 @@ from torch import nn
 from ..nets.vision import ResNet18Encoder, SmallCNNEncoder, crop_frames
 from .kinds import ENCODERS, ENV_OBS_TYPE, OBSERVATIONS
 
-__all__ = ["ENCODERS", "ENV_OBS_TYPE", "OBSERVATIONS", "FrameHistory", "WindowFrames", "make_encoder"]
+__all__ = ["ENCODERS", "ENV_OBS_TYPE", "OBSERVATIONS", "FrameHistory", "WindowFrames", "as_observations",
+           "cat_observations", "make_encoder"]
 
 
 def make_encoder(name: str, feature_dim: int = 64) -> nn.Module:
@@ -48,6 +49,21 @@ class FrameHistory:
 
     def to(self, device) -> "FrameHistory":
         return FrameHistory(self.pixels.to(device), self.agent_pos.to(device))
+
+    @staticmethod
+    def cat(parts: list["FrameHistory"]) -> "FrameHistory":
+        return FrameHistory(torch.cat([p.pixels for p in parts]), torch.cat([p.agent_pos for p in parts]))
+
+
+def as_observations(obs) -> torch.Tensor | FrameHistory:
+    """Observation histories as the policy's batch types: a `FrameHistory` stays one, arrays become float32
+    tensors."""
+    return obs if isinstance(obs, FrameHistory) else torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+
+
+def cat_observations(parts: list) -> torch.Tensor | FrameHistory:
+    """Concatenate batches of observations of one kind along the batch axis."""
+    return FrameHistory.cat(parts) if isinstance(parts[0], FrameHistory) else torch.cat(parts)
 
 
 class WindowFrames:

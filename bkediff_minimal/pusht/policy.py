@@ -159,6 +159,17 @@ class DiffusionPolicy(nn.Module):
             return self.noise_from_output(self._frozen_model(x, t, obs_norm))
         return self.noise_from_output(self._frozen_model(x, t, *self.condition(obs_norm)))
 
+    def conditioned_eps(self, obs_norm, batch: int = 512) -> tuple[Callable, torch.Tensor]:
+        """``(eps, cond)`` for the samplers and the residuals, which call ``eps(x, t, cond[rows])`` many times per
+        observation: a state policy's `eps` with the normalized histories; an image policy's U-Net with the frames
+        encoded once (without gradients, `batch` histories at a time), so the encoder does not run per step."""
+        if not self.image:
+            return self.eps, obs_norm
+        with torch.no_grad():
+            cond = torch.cat([self.model.encode(*self.condition(obs_norm[i:i + batch]))
+                              for i in range(0, len(obs_norm), batch)])
+        return (lambda x, t, c: self.noise_from_output(self.model.unet(x, t, c))), cond
+
     def noise_from_output(self, out: torch.Tensor) -> torch.Tensor:
         """eta_hat from the network's output: itself ('eta') or L xi_hat ('xi', see `PolicySpec.prediction`)."""
         return self.noise.color(out) if self.spec.prediction == "xi" else out
@@ -247,7 +258,7 @@ class DiffusionPolicy(nn.Module):
         self.eval()
         try:
             if self.image:  # frames are encoded once per chunk, not once per reverse step
-                obs_n = self.model.encode(*self.condition(obs_n))
+                obs_n = self.conditioned_eps(obs_n)[1]
             if sampler == "ddpm" and n_inf == self.spec.num_train_timesteps:
                 out = ddpm_sample(model, shape, self.noise, self.schedule, cond=obs_n, generator=generator,
                                   clip_sample=clip, return_chain=return_chain)

@@ -266,9 +266,13 @@ COMMANDS = {
 def _study_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", default=None, choices=PROFILES,
                    help="study size (default: BKEDIFF_PROFILE, else book); 'full' is the recorded study")
+    p.add_argument("--obs", default="state", choices=OBSERVATIONS,
+                   help="the policies' observations: 'state' (default; the recorded state study, results/pusht/) or "
+                        "'image' (the vision study, the paper's setting; results/pusht_vision/)")
     p.add_argument("--jobs", type=int, default=1, help="processes working through the plan side by side (1 thread "
                                                        "each; default 1)")
-    p.add_argument("--root", default=None, help="work folder (default _artifacts/pusht_study/<profile>)")
+    p.add_argument("--root", default=None, help="work folder (default _artifacts/pusht_study/<profile>, "
+                                                "_artifacts/pusht_vision/<profile> with --obs image)")
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this many minutes (checkpointed)")
     p.add_argument("--status", action="store_true", help="print the state of every unit of the plan and exit")
     p.add_argument("--record", action="store_true",
@@ -342,8 +346,8 @@ def _study_run(args: argparse.Namespace) -> int:
     from .study import PushTStudyConfig, plan_status, run_plan, study_root
 
     profile = args.profile or current_profile()
-    cfg = PushTStudyConfig.for_profile(profile)
-    root = Path(args.root) if args.root else study_root(profile)
+    cfg = PushTStudyConfig.for_profile(profile, **({"obs": "image"} if args.obs == "image" else {}))
+    root = Path(args.root) if args.root else study_root(profile, cfg.obs)
     work_cfg = cfg if args.units is None else _plan_subset(cfg, args.units)
     if args.compare_recorded:
         from .study_record import compare_recorded, format_comparison
@@ -400,7 +404,7 @@ def _study_run(args: argparse.Namespace) -> int:
         if gpus:
             print(f"placement per-device: {len(workers)} workers, one per GPU", flush=True)
         cmd = [sys.executable, "-m", "bkediff_minimal", "pusht-study", "--profile", profile, "--jobs", "1",
-               "--root", str(root), "--no-record"]
+               "--root", str(root), "--no-record", "--obs", cfg.obs]
         if args.max_minutes is not None:
             cmd += ["--max-minutes", str(args.max_minutes)]
         if args.units is not None:

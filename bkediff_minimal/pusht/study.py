@@ -68,10 +68,14 @@ def training_flops_per_sample(policy: DiffusionPolicy, batch: int = 16) -> float
     """FLOPs of one training sample of `policy`, forward and backward (matmuls and convolutions, `count_flops`)."""
     import torch
 
+    from .observations import FrameHistory
+
     spec, model = policy.spec, policy.model
     x = torch.randn(batch, spec.pred_horizon, 2)
     t = torch.randint(0, spec.num_train_timesteps, (batch,))
-    c = torch.randn(batch, spec.obs_horizon, 5)
+    c = (FrameHistory(torch.randint(0, 256, (batch, spec.obs_horizon, 3, spec.crop_size, spec.crop_size),
+                                    dtype=torch.uint8), torch.randn(batch, spec.obs_horizon, 2))
+         if policy.image else torch.randn(batch, spec.obs_horizon, 5))
     flops = count_flops(lambda: ((policy.noise_from_output(model(x, t, *policy.condition(c))) - x) ** 2).mean()
                         .backward())
     model.zero_grad(set_to_none=True)
@@ -186,7 +190,8 @@ def _diag_stage(cfg: PushTStudyConfig, work: Path, sampler: str) -> dict:
     episodes = []
     for i in range(len(ev["length"])):
         L = int(ev["length"][i])
-        episodes.append(dict(states=ev["states"][i, :L + 1], actions=ev["actions"][i, :L], length=L))
+        episodes.append(dict(states=ev["states"][i, :L + 1], actions=ev["actions"][i, :L], length=L,
+                             seed=int(ev["seeds"][i])))  # the seed: an image policy's frames are replayed
     seeds = [cfg.residual_seed + i for i in range(len(episodes))]
     if cfg.eval_batch_size > 1:  # lockstep: the episodes' chunks share network calls (same draws per episode)
         results = diagnostics.episodes_residuals(policy, episodes, seeds, cfg.residual_steps, cfg.residual_probes)
@@ -345,13 +350,13 @@ def placement(mode: str, n_gpus: int, jobs: int = 1) -> list[Worker]:
 
 
 def unit_command(profile: str, root: str | Path, unit: str, worker: Worker,
-                 max_minutes: float | None = None) -> list[str]:
+                 max_minutes: float | None = None, obs: str = "state") -> list[str]:
     """The command that trains, evaluates and diagnoses one unit with `worker`: ``torchrun --standalone
     --nproc-per-node <nproc> -m bkediff_minimal pusht-study --unit <unit> ...`` (plain python for one process)."""
     launcher = ([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(worker.nproc)]
                 if worker.nproc > 1 else [sys.executable])
     cmd = launcher + ["-m", "bkediff_minimal", "pusht-study", "--profile", profile, "--root", str(root), "--unit",
-                      str(unit), "--device", worker.device, "--no-record"]
+                      str(unit), "--device", worker.device, "--no-record", "--obs", obs]
     if max_minutes is not None:
         cmd += ["--max-minutes", f"{max_minutes:.6g}"]
     return cmd
@@ -363,7 +368,7 @@ def run_plan_across(cfg: PushTStudyConfig, root: str | Path, profile: str, worke
     time; this process holds the unit's claim while its job runs. Returns the number of units finished."""
 
     def run(u: str, work: Path, left: float | None) -> bool:
-        cmd = unit_command(profile, root, u, worker, None if left is None else left / 60)
+        cmd = unit_command(profile, root, u, worker, None if left is None else left / 60, obs=cfg.obs)
         log(f"[{time.strftime('%H:%M:%S')}] unit {u}: start on {worker.nproc} x {worker.device}")
         rc = subprocess.run(cmd, env={**os.environ, **worker.env}).returncode
         if rc != 0:

@@ -4,6 +4,7 @@ the readers of the recorded study need only the plan).
 """
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +27,11 @@ FULL_PLAN = (
 PAPER_PLAN = tuple(f"{a}:{s}" for s in range(5) for a in
                    ("white-mse", "colored-cm", "colored-cm-xi", "colored-mse",
                     *(f"colored-mixed{a}" for a in MIXED_ALPHAS)))
+# The vision study (image observations, the paper's setting): the arms the claims compare, three seeds for the
+# headline pair, at a size two cores finish (PolicyTrainConfig.IMAGE_SIZES['full']).
+VISION_PLAN = ("white-mse:0", "colored-cm:0", "colored-cm-xi:0", "colored-mse:0", "colored-mixed0.5:0",
+               "white-mse:1", "colored-cm:1", "white-mse:2", "colored-cm:2")
+EXPERIMENTS = {"state": EXPERIMENT, "image": "pusht_vision"}  # the recorded study of each observation kind
 SAMPLER_RE = re.compile(r"^(ddpm|ddim)(\d+)(?:-eta([0-9.]+))?$")
 
 
@@ -74,6 +80,7 @@ class PushTStudyConfig(ExperimentConfig):
     residual_probes: int = 4
     residual_seed: int = 0
     eval_batch_size: int = 1  # episodes stepped in lockstep, and their residuals batched (1: one by one, as recorded)
+    obs: str = "state"  # what the policies observe ('state' or 'image': the vision study, IMAGE_SIZES)
     SIZES: ClassVar[dict] = {
         "ci": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="ci", n_episodes=2, max_steps=24,
                    score_steps=16, samplers=("ddim3-eta1", "ddim3"), residual_steps=(10,), residual_probes=1),
@@ -83,6 +90,28 @@ class PushTStudyConfig(ExperimentConfig):
         "full": {},
         "paper": dict(plan=PAPER_PLAN, train_profile="paper", samplers=("ddpm100", "ddim10")),
     }
+    IMAGE_SIZES: ClassVar[dict] = {
+        "ci": dict(SIZES["ci"], obs="image"),
+        "book": dict(SIZES["book"], obs="image"),
+        # lockstep batches of 50 episodes (a frame history costs an encoder call per chunk), two residual probes
+        "full": dict(obs="image", plan=VISION_PLAN, eval_batch_size=50, residual_probes=2),
+        "paper": dict(SIZES["paper"], obs="image"),
+    }
+
+    @classmethod
+    def sizes(cls, profile: str, overrides: dict) -> dict:
+        return cls.IMAGE_SIZES[profile] if overrides.get("obs") == "image" else cls.SIZES[profile]
+
+    def to_json(self) -> str:
+        d = self.to_dict()
+        if d["obs"] == "state":  # the recorded state study's config predates the field
+            del d["obs"]
+        return json.dumps(d, sort_keys=True, default=str)
+
+    @property
+    def experiment(self) -> str:
+        """The recorded experiment of this study: 'pusht' (state observations) or 'pusht_vision' (images)."""
+        return EXPERIMENTS[self.obs]
 
     def __post_init__(self):
         object.__setattr__(self, "plan", tuple(self.plan))
@@ -96,6 +125,8 @@ class PushTStudyConfig(ExperimentConfig):
             parse_sampler(s)
         if not 1 <= self.score_steps <= self.max_steps:
             raise ValueError(f"score_steps must lie in [1, max_steps={self.max_steps}], got {self.score_steps}")
+        if self.obs not in EXPERIMENTS:
+            raise ValueError(f"obs must be one of {tuple(EXPERIMENTS)}, got {self.obs!r}")
         if self.n_episodes < 1 or self.residual_probes < 0:
             raise ValueError(f"need n_episodes >= 1 and residual_probes >= 0, got {self.n_episodes}, "
                              f"{self.residual_probes}")
@@ -109,12 +140,14 @@ class PushTStudyConfig(ExperimentConfig):
         """The training config of unit (arm, seed): `train_profile`'s `PolicyTrainConfig`."""
         from .train import PolicyTrainConfig  # torch: imported when a unit trains, not with the plan
 
-        return PolicyTrainConfig.for_profile(self.train_profile, arm=arm, seed=seed)
+        image = {"obs": "image"} if self.obs == "image" else {}
+        return PolicyTrainConfig.for_profile(self.train_profile, arm=arm, seed=seed, **image)
 
 
-def study_root(profile: str) -> Path:
-    """The study's work folder of `profile` in the artifact cache (one folder per unit)."""
-    return artifact_root() / "pusht_study" / profile
+def study_root(profile: str, obs: str = "state") -> Path:
+    """The study's work folder of `profile` in the artifact cache (one folder per unit); the vision study's
+    (``obs='image'``) is ``pusht_vision/<profile>``."""
+    return artifact_root() / ("pusht_study" if obs == "state" else "pusht_vision") / profile
 
 
 def unit_name(arm: str, seed: int) -> str:

@@ -139,6 +139,22 @@ class PolicyTrainConfig(ExperimentConfig, _SpecFields):
         "paper": dict(down_dims=(88, 176, 352), diffusion_step_embed_dim=128, steps=50_000, warmup_steps=500,
                       lr=1e-4),
     }
+    # An image policy's sizes (``obs='image'``): a frame costs the encoder several times what the U-Net costs
+    # (benchmarks/vision_throughput.py), so on 2 cores the U-Net is the book's and the budget 832k samples
+    # (``full``, the recorded vision study: about 50 minutes of one core); ``book`` trains a few minutes in a
+    # chapter; ``paper`` is the paper's setup P15 (ResNet-18, ~8M-parameter U-Net, lr 1e-4) for a GPU.
+    IMAGE_SIZES: ClassVar[dict] = {
+        "ci": dict(SIZES["ci"], obs="image"),
+        "book": dict(obs="image", down_dims=(16, 32, 64), diffusion_step_embed_dim=16, batch_size=64, steps=1200,
+                     n_demos=60),
+        "full": dict(obs="image", down_dims=(16, 32, 64), diffusion_step_embed_dim=16, batch_size=128, steps=6500),
+        "paper": dict(obs="image", encoder="resnet18", down_dims=(88, 176, 352), diffusion_step_embed_dim=128,
+                      batch_size=64, steps=100_000, warmup_steps=500, lr=1e-4),
+    }
+
+    @classmethod
+    def sizes(cls, profile: str, overrides: dict) -> dict:
+        return cls.IMAGE_SIZES[profile] if overrides.get("obs") == "image" else cls.SIZES[profile]
 
     def __post_init__(self):
         object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
