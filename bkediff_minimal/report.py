@@ -115,7 +115,9 @@ def _records(profile: str) -> dict[str, dict]:
             rec = _read_record(f)
             if rec is not None:
                 rec.update(mark, _path=str(f))
-                out.setdefault(rec["id"], {})[kind] = rec
+                # a study of image observations (the vision study) answers beside the state study, not over it
+                image = kind == "experiment" and (rec.get("config") or {}).get("obs") == "image"
+                out.setdefault(rec["id"], {})["image" if image else kind] = rec
             else:  # never shown as another record of the same id: the row says the file is unreadable
                 out.setdefault(f.stem, {}).setdefault("unreadable", []).append(str(f))
 
@@ -266,13 +268,26 @@ def claims_table(profile: str | None = None) -> list[dict]:
             row.update(measured=chosen["measured"], run=run, status=status, note=note, decided=chosen["status"],
                        profile=chosen["profile"], seeds=seeds, source=chosen["_source"], standing=stand,
                        commit=chosen.get("commit", "?"), time=chosen.get("time", "?"), machine=machine)
+        row["images"] = _image_cell(r.get("image"), experiments) if c.section == "PushT" else ""
         rows.append(row)
     return rows
 
 
+def _image_cell(rec: dict | None, experiments: dict) -> str:
+    """What the vision study (image observations, the paper's PushT setting) says of a PushT claim: its status and
+    measured value, its standing and where it comes from; '—' where it answers nothing (yet)."""
+    if rec is None:
+        return "—"
+    stand = standing(rec, experiments)
+    stale = f" ({stand})" if stand.startswith("stale") else ""
+    return (f"{rec['status']}{stale}: {rec['measured']} [{rec['_source']}, {rec['profile']}, seeds "
+            f"{_seeds_text(rec.get('seeds', ()))}, commit {rec.get('commit', '?')}; {describe(rec.get('machine'))}]")
+
+
 def render_markdown(profile: str | None = None, rows: list[dict] | None = None) -> str:
-    """The claims table (`rows`, default `claims_table(profile)`) as a Markdown table."""
-    cols = ["id", "claim", "paper", "measured", "run", "status", "note"]
+    """The claims table (`rows`, default `claims_table(profile)`) as a Markdown table: a PushT row has the state
+    study's answer and, in the column 'images', the vision study's."""
+    cols = ["id", "claim", "paper", "measured", "run", "status", "images", "note"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for row in claims_table(profile) if rows is None else rows:
         lines.append("| " + " | ".join(str(row[c]).replace("|", "\\|") for c in cols) + " |")
@@ -286,4 +301,6 @@ def render_text(profile: str | None = None, rows: list[dict] | None = None) -> s
         out.append(f"{row['id']:>4}  {row['status']:<26} measured: {row['measured']}  (paper: {row['paper']})")
         out.append(f"      {row['claim']}")
         out.append(f"      run: {row['run']}; {row['note']}")
+        if row.get("images"):
+            out.append(f"      images (vision study): {row['images']}")
     return "\n".join(out)

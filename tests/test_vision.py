@@ -90,10 +90,16 @@ def test_image_policy_api_and_one_line_refusals():
 
 
 def test_frames_replay_the_recorded_states_and_refuse_another_episode(demos):
-    frames = demonstration_frames(demos)
+    buf = demonstration_frames(demos)
+    frames = buf[np.arange(len(demos["states"]))]
     assert frames.shape == (len(demos["states"]), 96, 96, 3) and frames.dtype == np.uint8
     again = demonstration_frames(demos)  # the cache's copy
-    assert np.array_equal(np.asarray(again), np.asarray(frames))
+    assert np.array_equal(again[np.arange(len(frames))], frames)
+    some = demonstration_frames(demos, episodes=[2, 5])  # two episodes only: the same frames at the same rows
+    rows = np.arange(demos["episode_ends"][1], demos["episode_ends"][2])
+    assert np.array_equal(some[rows], frames[rows])
+    with pytest.raises(IndexError):
+        some[[0]]
     broken = dict(demos, actions=demos["actions"].copy())
     broken["actions"][5] += 40.0
     with pytest.raises(ValueError, match="replays to another state at step"):

@@ -184,7 +184,7 @@ def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--chapters", nargs="+", metavar="STEM", help="only these chapters (default: all with claims)")
     p.add_argument("--jobs", type=int, default=1, help="chapters run side by side (default 1; 2 on two cores)")
     p.add_argument("--timeout", type=int, default=3600, help="seconds per cell (default 3600)")
-    p.add_argument("--recorded", metavar="EXPERIMENT", choices=("pusht",),
+    p.add_argument("--recorded", metavar="EXPERIMENT", choices=("pusht", "pusht_vision"),
                    help="instead: re-derive the claims of a recorded experiment from its recorded files")
 
 
@@ -192,7 +192,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.recorded:
         from ..pusht.study_record import rederive_recorded_claims  # pusht imports claims: not at module top
 
-        ids = rederive_recorded_claims()
+        ids = rederive_recorded_claims(args.recorded)
         print(f"re-derived {len(ids)} claims of results/{args.recorded}/claims/: {', '.join(ids)}")
         return 0
     from ..experiments.config import current_profile

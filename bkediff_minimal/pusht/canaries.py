@@ -51,6 +51,29 @@ def study_canary() -> dict:
     return stages
 
 
+def vision_canary() -> dict:
+    """The vision study's unit (`pusht.study.run_unit` with image observations) in its `ci` size for the white-MSE
+    and colored-CM arms: frames of the demonstrations, training, both samplers' rollouts from the camera, residuals
+    along them (on replayed frames)."""
+    from bkediff_minimal.pusht.study import PushTStudyConfig, run_unit
+
+    cfg = PushTStudyConfig.for_profile("ci", obs="image")
+    stages: dict = {"train": {}, "evaluate": {}, "residual": {}}
+    with tempfile.TemporaryDirectory(prefix="canary_vision_") as tmp:
+        for arm in ("white-mse", "colored-cm"):
+            work = Path(tmp) / arm
+            run_unit(cfg, arm, 0, work)
+            hist = json.loads((work / "train.json").read_text())["history"]
+            stages["train"].update({f"{arm}/{k}": v for k, v in _history(hist).items()})
+            stages["train"].update({f"{arm}/{k}": v for k, v in _weights(work / "policy.pt").items()})
+            for s in cfg.samplers:
+                with np.load(work / f"eval_{s}.npz") as z:
+                    stages["evaluate"].update({f"{arm}/{s}/{k}": z[k] for k in z.files})
+            with np.load(work / "diag.npz") as z:
+                stages["residual"].update({f"{arm}/{k}": z[k] for k in z.files})
+    return stages
+
+
 def switch_canary() -> dict:
     """The switch study's code path on the shipped colored-CM and colored-MSE weights: one switched rollout per
     order with recorded actions, then `switch_study` in its `ci` size."""

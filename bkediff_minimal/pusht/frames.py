@@ -58,19 +58,52 @@ def _wrapped(state) -> np.ndarray:
     return s
 
 
-def demonstration_frames(data: dict | None = None, show_progress: bool = True) -> np.ndarray:
-    """The frames of the whole demonstration buffer (default: the shipped dataset), rendered once into the artifact
-    cache and returned memory-mapped, (N, 96, 96, 3) uint8."""
+class FrameBuffer:
+    """Frames of some episodes of a demonstration buffer, indexed by the buffer's own rows: ``buf[rows]`` is
+    (..., 96, 96, 3) uint8 for rows of those episodes (a row of another episode is refused)."""
+
+    def __init__(self, frames: np.ndarray, rows: np.ndarray, n_rows: int):
+        self.frames = frames
+        self._slot = np.full(int(n_rows), -1, dtype=np.int64)
+        self._slot[np.asarray(rows)] = np.arange(len(rows))
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, rows) -> np.ndarray:
+        slot = self._slot[np.asarray(rows)]
+        if (slot < 0).any():
+            raise IndexError("rows of episodes whose frames were not rendered")
+        return self.frames[slot]
+
+
+def episode_rows(data: dict, episodes) -> np.ndarray:
+    """The buffer rows of `episodes` (indices into episode_ends), in buffer order."""
+    ends = np.asarray(data["episode_ends"])
+    starts = np.concatenate([[0], ends[:-1]])
+    return np.concatenate([np.arange(starts[e], ends[e]) for e in sorted(int(e) for e in episodes)])
+
+
+def demonstration_frames(data: dict | None = None, episodes=None, show_progress: bool = True) -> FrameBuffer:
+    """The frames of the demonstration buffer (default: the shipped dataset), of `episodes` only (default all:
+    26,177 frames, 0.72 GB, about a minute to render), rendered once into the artifact cache and read memory-mapped.
+    A buffer that brings its own frames (``data["frames"]``, Diffusion Policy's zarr: `replay_buffer`) is used as
+    it is."""
     data = load() if data is None else data
-    if "frames" in data:  # a replay buffer that brings its own frames (Diffusion Policy's zarr)
-        return np.asarray(data["frames"])
+    n = len(data["states"])
+    if "frames" in data:
+        return FrameBuffer(data["frames"], np.arange(n), n)
+    eps = sorted({int(e) for e in (range(len(data["episode_ends"])) if episodes is None else episodes)})
+    rows = episode_rows(data, eps)
 
     def compute(work: Path) -> dict:
         t0 = time.perf_counter()
-        frames = replay_frames(data, show_progress=show_progress)
+        frames = replay_frames(data, episodes=eps, show_progress=show_progress)
         np.save(work / "frames.npy", frames)
         return {"frames_file": "frames.npy", "n_frames": int(len(frames)), "bytes": int(frames.nbytes),
                 "render_s": time.perf_counter() - t0}
 
-    res = cached("pusht_frames", {"data": fingerprint(data), "size": FRAME_SIZE}, compute)
-    return np.load(Path(res["_dir"]) / res["frames_file"], mmap_mode="r")
+    key = {"data": fingerprint(data), "size": FRAME_SIZE,
+           "episodes": "all" if len(eps) == len(data["episode_ends"]) else eps}
+    res = cached("pusht_frames", key, compute)
+    return FrameBuffer(np.load(Path(res["_dir"]) / res["frames_file"], mmap_mode="r"), rows, n)

@@ -1,4 +1,8 @@
-"""The recorded PushT study under ``results/pusht/``: writing it (`record`), its claim records, and reading it back.
+"""The recorded PushT studies: writing them (`record`), their claim records, and reading them back.
+
+The state study lives under ``results/pusht/``, the vision study (image observations, ``PushTStudyConfig.obs =
+'image'``) under ``results/pusht_vision/``, in the same layout; every function takes the ``experiment`` (default the
+state study's, 'pusht').
 
 `record` writes ``summary.json`` (arms and units), ``curves.json`` (training histories and success curves),
 ``episodes.npz`` (per-episode traces), the EMA weights of the best seed of the white-MSE, colored-CM,
@@ -35,11 +39,12 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
     May run before the plan is complete: the summary lists planned and finished units, and the claims are those
     the finished units answer. Returns a one-paragraph description of what was written.
     """
-    root = Path(root) if root else study_root(profile)
+    experiment = cfg.experiment  # the study's recorded experiment: 'pusht' or 'pusht_vision'
+    root = Path(root) if root else study_root(profile, cfg.obs)
     study = collect(cfg, root)
     if not study["units"]:
         raise ValueError(f"no finished unit under {root}; run the study first")
-    out = results_root() / EXPERIMENT
+    out = results_root() / experiment
     out.mkdir(parents=True, exist_ok=True)
     S = study["sampler"]
     current = unit_source_hash()
@@ -115,42 +120,43 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
     eval_wall = sum(e["wall_s"] for u in study["units"] for e in u["eval"].values()) + \
         sum(u["diag"]["wall_s"] for u in study["units"])
     tflop = sum(u["train"]["train_tflop"] for u in study["units"])
-    write_provenance(EXPERIMENT, cfg, recorded_experiment(EXPERIMENT).produced_by, wall + eval_wall,
+    write_provenance(experiment, cfg, recorded_experiment(experiment).produced_by, wall + eval_wall,
                      training_wall_s=wall, eval_and_diagnostics_wall_s=eval_wall, training_tflop=tflop,
                      units_finished=len(study["units"]), units_planned=len(study["planned"]),
                      complete=study["complete"], rollouts_shown=best_states,
                      units_with_other_source=[u["name"] for u in units if not u["source_current"]],
-                     command=f"python -m bkediff_minimal pusht-study --profile {profile} --jobs 2 (then --record)")
-    ids = record_claims(study, profile)
-    record_canary(EXPERIMENT)
+                     command=f"python -m bkediff_minimal pusht-study --profile {profile} --jobs 2"
+                             + (" --obs image" if cfg.obs == "image" else "") + " (then --record)")
+    ids = record_claims(study, profile, experiment)
+    record_canary(experiment)
     return (f"recorded {len(study['units'])}/{len(study['planned'])} units to {out}: training {wall / 3600:.2f} h "
             f"({tflop:.0f} TFLOP), evaluation + diagnostics {eval_wall / 3600:.2f} h; weights "
             f"{sorted(weights)}; claims {ids}")
 
 
-def record_claims(study: dict, profile: str = "full") -> list[str]:
-    """Write the claims `study` answers as the recorded study's claim records (``results/pusht/claims/``),
+def record_claims(study: dict, profile: str = "full", experiment: str = EXPERIMENT) -> list[str]:
+    """Write the claims `study` answers as the recorded study's claim records (``results/<experiment>/claims/``),
     replacing the earlier ones; a partial study's notes name the units not run. Returns the ids written."""
-    folder = results_root() / EXPERIMENT / "claims"
+    folder = results_root() / experiment / "claims"
     for f in folder.glob("*.json") if folder.exists() else []:
         f.unlink()  # claims of an earlier record that the current units may no longer answer
     suffix = "" if study["complete"] else (f" Partial study: {len(study['units'])} of {len(study['planned'])} units "
                                            f"finished (not run: {', '.join(missing_units(study))}).")
     cl = claims(study)
-    record_decisions(cl, experiment=EXPERIMENT, profile=profile, recorded=True, note_suffix=suffix,
-                     produced_by=[record], config=(read_provenance(EXPERIMENT) or {}).get("config"),
-                     machine=(read_provenance(EXPERIMENT) or {}).get("machine"))  # where the numbers were computed
+    record_decisions(cl, experiment=experiment, profile=profile, recorded=True, note_suffix=suffix,
+                     produced_by=[record], config=(read_provenance(experiment) or {}).get("config"),
+                     machine=(read_provenance(experiment) or {}).get("machine"))  # where the numbers were computed
     return [c["id"] for c in cl]
 
 
-def rederive_recorded_claims() -> list[str]:
+def rederive_recorded_claims(experiment: str = EXPERIMENT) -> list[str]:
     """Recompute the recorded study's claims from its recorded files (``summary.json``, ``curves.json``,
     ``episodes.npz``; the unit folders are not needed) with today's claim rules, and rewrite
     ``results/pusht/claims/``. The study's numbers, provenance and canary are left as they are. Returns the ids."""
-    study = recorded_study()
+    study = recorded_study(experiment)
     if study is None:
-        raise FileNotFoundError(f"no recorded study under {results_root() / EXPERIMENT}")
-    return record_claims(study, study["summary"].get("profile", "full"))
+        raise FileNotFoundError(f"no recorded study under {results_root() / experiment}")
+    return record_claims(study, study["summary"].get("profile", "full"), experiment)
 
 
 def missing_units(study: dict) -> list[str]:
@@ -163,27 +169,27 @@ def _jsonable(v: Any) -> Any:
     return json.loads(json.dumps(v, default=float))
 
 
-def load_recorded() -> dict | None:
+def load_recorded(experiment: str = EXPERIMENT) -> dict | None:
     """The recorded study (``results/pusht/summary.json`` plus provenance), or None if there is none."""
-    p = results_root() / EXPERIMENT / "summary.json"
+    p = results_root() / experiment / "summary.json"
     if not p.exists():
         return None
     s = read_json_file(p, "the recorded study's summary")
-    s["provenance"] = read_provenance(EXPERIMENT)
-    s["standing"] = status(EXPERIMENT)
+    s["provenance"] = read_provenance(experiment)
+    s["standing"] = status(experiment)
     s["stale"] = s["standing"]["status"] not in OK_STATUSES
-    s["curves"] = read_json_file(results_root() / EXPERIMENT / "curves.json", "the recorded study's curves")
-    s["episodes"] = read_arrays(results_root() / EXPERIMENT / "episodes.npz", "the recorded study's episodes")
-    wj = results_root() / EXPERIMENT / "weights" / "weights.json"
+    s["curves"] = read_json_file(results_root() / experiment / "curves.json", "the recorded study's curves")
+    s["episodes"] = read_arrays(results_root() / experiment / "episodes.npz", "the recorded study's episodes")
+    wj = results_root() / experiment / "weights" / "weights.json"
     s["weights"] = read_json_file(wj, "the recorded weights' index") if wj.exists() else {}
     return s
 
 
-def recorded_study() -> dict | None:
+def recorded_study(experiment: str = EXPERIMENT) -> dict | None:
     """The recorded study rebuilt as a `collect`-like dict (units with train/eval/diag), plus 'episodes' (the
     per-episode and per-call arrays of ``episodes.npz``), 'summary', 'provenance', 'weights' and 'stale'; None if
     nothing is recorded. Every figure and claim function takes it like a live study."""
-    rec = load_recorded()
+    rec = load_recorded(experiment)
     if rec is None:
         return None
     S = rec["sampler"]
@@ -239,10 +245,11 @@ def compare_recorded(cfg: PushTStudyConfig, root: str | Path | None = None) -> l
     finished unit of the per-episode max reward of every sampler and of the per-episode residuals (rounded first
     to the precision the record keeps them at, float32). 'identical' is True when every difference is exactly 0.
     """
-    rec = load_recorded()
+    experiment = cfg.experiment
+    rec = load_recorded(experiment)
     if rec is None:
-        raise FileNotFoundError(f"no recorded study under {results_root() / EXPERIMENT}")
-    root = Path(root) if root is not None else study_root("full")
+        raise FileNotFoundError(f"no recorded study under {results_root() / experiment}")
+    root = Path(root) if root is not None else study_root("full", cfg.obs)
     recorded = {u["name"]: u for u in rec["units"]}
     ep, S = rec["episodes"], rec["sampler"]
     rows = []

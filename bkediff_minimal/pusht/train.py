@@ -300,7 +300,7 @@ def per_mode_error(policy: DiffusionPolicy, cfg: PolicyTrainConfig, data: dict |
     _, val_eps = split_episodes(len(ends), cfg.n_val_episodes, cfg.n_demos, cfg.split_seed)
     val_ds = PushTWindowDataset(data["states"], data["actions"], ends, val_eps, obs_horizon=cfg.obs_horizon,
                                 pred_horizon=cfg.pred_horizon, action_horizon=cfg.action_horizon)
-    frames = demonstration_frames(data, show_progress=False) if policy.image else None
+    frames = demonstration_frames(data, val_eps, show_progress=False) if policy.image else None
     obs, x0, t, eta = validation_draw(cfg, policy, val_ds, frames)
     policy.eval()
     errs = []
@@ -365,7 +365,8 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     torch.manual_seed(cfg.seed)  # network initialization
     policy = DiffusionPolicy(cfg.policy_spec())
     policy.fit_normalizers(train_ds.states, train_ds.actions)
-    frames = demonstration_frames(data, show_progress=show_progress and ctx.is_main) if policy.image else None
+    frames = (demonstration_frames(data, np.concatenate([train_eps, val_eps]), show_progress and ctx.is_main)
+              if policy.image else None)
     obs_n = observations(policy, train_ds, frames)
     act_n = policy.action_normalizer.normalize(train_ds.action)
     loss_fn = loss_by_name(arm["loss"], policy.noise, arm["alpha"] if arm["loss"] == "mixed" else None)
