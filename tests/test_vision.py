@@ -124,3 +124,47 @@ def test_image_training_resumes_to_the_same_weights_and_scores_the_same_in_gym_p
             warnings.simplefilter("ignore")
             scores[env] = evaluate(policy_factory(whole.policy_path), ev)["max_reward"]
     np.testing.assert_allclose(scores["project"], scores["gym-pusht"], atol=1e-9)
+
+
+def _write_replay_zarr(path, demos, float_frames: bool = True):
+    """A small replay buffer in Diffusion Policy's layout (zarr v2: data/img float32 0-255, data/state,
+    data/action, meta/episode_ends), its frames rendered by the camera."""
+    zarr = pytest.importorskip("zarr")
+    frames = replay_frames(demos, show_progress=False)
+    root = zarr.open_group(str(path), mode="w")
+    root.create_dataset("data/img", data=frames.astype(np.float32) if float_frames else frames, chunks=(64, 96, 96, 3))
+    root.create_dataset("data/state", data=demos["states"].astype(np.float32))
+    root.create_dataset("data/action", data=demos["actions"].astype(np.float32))
+    root.create_dataset("meta/episode_ends", data=np.asarray(demos["episode_ends"], np.int64))
+    return frames
+
+
+def test_replay_zarr_reader_reads_diffusion_policys_layout_and_trains(tmp_path):
+    from bkediff_minimal.errors import InputFileError
+    from bkediff_minimal.pusht.replay_buffer import read_replay_zarr
+    from bkediff_minimal.pusht.train import load_demonstrations
+
+    demos = dataset.subset(dataset.load(), range(6))
+    path = tmp_path / "pusht_small_replay.zarr"
+    frames = _write_replay_zarr(path, demos)
+    data = read_replay_zarr(path)
+    assert np.array_equal(data["frames"], frames) and data["frames"].dtype == np.uint8
+    np.testing.assert_allclose(data["states"], demos["states"], atol=1e-4)
+    assert np.array_equal(data["episode_ends"], demos["episode_ends"])
+    cfg = PolicyTrainConfig.for_profile("ci", obs="image", dataset=str(path), n_demos=0, n_val_episodes=2, steps=2)
+    r = train_policy(cfg, tmp_path / "run", data=load_demonstrations(str(path)), show_progress=False)
+    assert r.step == 2
+    # a buffer of another layout: one line naming the file
+    zarr = pytest.importorskip("zarr")
+    bad = zarr.open_group(str(tmp_path / "bad.zarr"), mode="w")
+    bad.create_dataset("data/state", data=np.zeros((3, 5)))
+    with pytest.raises(InputFileError, match="not a PushT replay buffer") as e:
+        read_replay_zarr(tmp_path / "bad.zarr")
+    assert "\n" not in str(e.value)
+    small = zarr.open_group(str(tmp_path / "small.zarr"), mode="w")
+    small.create_dataset("data/img", data=np.zeros((3, 64, 64, 3), np.uint8))
+    small.create_dataset("data/state", data=np.zeros((3, 5)))
+    small.create_dataset("data/action", data=np.zeros((3, 2)))
+    small.create_dataset("meta/episode_ends", data=np.array([3]))
+    with pytest.raises(InputFileError, match=r"data/img is \(3, 64, 64, 3\)"):
+        read_replay_zarr(tmp_path / "small.zarr")

@@ -43,7 +43,7 @@ import numpy as np
 import torch
 
 from ..diffusion import q_sample
-from ..errors import DivergedError, check_int, check_number
+from ..errors import DivergedError, InputFileError, check_int, check_number
 from ..experiments import distributed
 from ..experiments.artifacts import Checkpointer, cached
 from ..experiments.config import ExperimentConfig
@@ -51,10 +51,11 @@ from ..experiments.progress import progress
 from ..kernels import matern_gram, time_grid
 from ..losses import loss_by_name, mse_loss
 from ..training import adamw, cosine_lr, draw_steps_and_noise, optimizer_step
-from .dataset import fingerprint as dataset_fingerprint, load
+from .dataset import contents_problem, fingerprint as dataset_fingerprint, load
 from .frames import demonstration_frames
 from .observations import WindowFrames
 from .policy import DiffusionPolicy
+from .replay_buffer import is_replay_zarr, read_replay_zarr
 from .spec import PolicySpec
 from .window_dataset import PushTWindowDataset
 
@@ -227,7 +228,15 @@ def split_episodes(n_episodes: int, n_val: int, n_train: int = 0, seed: int = 0)
 
 
 def load_demonstrations(path: str | Path | None = None) -> dict:
-    """The demonstration buffer (states, actions, episode_ends, ...) via `pusht.dataset.load` ('' = shipped)."""
+    """The demonstration buffer (states, actions, episode_ends, ...): an ``.npz`` via `pusht.dataset.load` ('' =
+    the shipped one), or Diffusion Policy's zarr replay buffer with its frames (`replay_buffer.read_replay_zarr`)."""
+    if path and is_replay_zarr(path):
+        data = read_replay_zarr(path)
+        bad = contents_problem(data)
+        if bad:
+            raise InputFileError(f"not a usable replay buffer: {bad}", "dataset", str(path), "finite states and "
+                                 "actions of increasing episodes")
+        return data
     return load(Path(path) if path else None)
 
 
