@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -106,6 +107,8 @@ def _assert_same_run(workdir: Path, ref: Path) -> None:
     assert a["step"] == b["step"] == STEPS
     assert torch.equal(a["generator"], b["generator"])  # the same draws of steps and noise
     for part in ("model", "ema"):
+        worst = max((float((a[part][k] - v).abs().max() / (v.abs().max() + 1e-12)), k) for k, v in b[part].items())
+        print(part, worst)
         for k, v in b[part].items():
             torch.testing.assert_close(a[part][k], v, **TOL, msg=f"{part}.{k}")
     for i, st in b["optimizer"]["state"].items():
@@ -241,3 +244,37 @@ def test_a_killed_two_rank_run_resumes_to_the_same_result(single, tmp_path):
 
 if __name__ == "__main__":
     sys.exit(_worker(sys.argv[1]))
+
+
+def test_image_policy_on_two_gloo_ranks_takes_the_single_process_steps(tmp_path):
+    """The paper profile's path for images (data parallel, encoder inside the DDP module, every rank cropping its
+    shard as one process crops the whole batch), at ci size on a small demonstration file: the same weights."""
+    from bkediff_minimal.experiments.artifacts import atomic_savez
+    from bkediff_minimal.pusht import dataset
+    from bkediff_minimal.pusht.train import PolicyTrainConfig, train_policy
+
+    demos = dataset.subset(dataset.load(), range(8))
+    path = tmp_path / "demos.npz"
+    atomic_savez(path, **{k: v for k, v in demos.items() if k != "meta"}, meta=np.array(json.dumps(demos["meta"])))
+    args = ["pusht-train", "--profile", "ci", "--obs", "image", "--arm", "colored-cm", "--steps", "6",
+            "--no-progress", "--device", "cpu", "--dataset", str(path)]
+    _finish(_torchrun(2, ["-m", "bkediff_minimal", *args, "--out", str(tmp_path / "p.pt"), "--workdir",
+                          str(tmp_path / "ddp")]), timeout=300)
+    cfg = PolicyTrainConfig.for_profile("ci", obs="image", arm="colored-cm", steps=6, dataset=str(path))
+    train_policy(cfg, tmp_path / "one", show_progress=False)
+    a, b = _state(tmp_path / "ddp"), _state(tmp_path / "one")
+    assert a["step"] == b["step"] == 6 and torch.equal(a["crop_generator"], b["crop_generator"])
+    for k in ("train_loss", "val_mse", "ema_val_mse"):
+        torch.testing.assert_close(torch.tensor(a["history"][k]), torch.tensor(b["history"][k]), **TOL)
+    # the U-Net's weights to float rounding; the encoder as a function: a spatial softmax ignores a constant added
+    # to its maps, so the biases before it get round-off gradients, which Adam's normalized step turns into
+    # lr-sized moves that differ between one process and two ranks without changing what the encoder computes
+    from bkediff_minimal.pusht.policy import DiffusionPolicy
+
+    pa, pb = DiffusionPolicy.load(tmp_path / "p.pt"), DiffusionPolicy.load(tmp_path / "one" / "policy.pt")
+    for k, v in pb.model.unet.state_dict().items():
+        torch.testing.assert_close(pa.model.unet.state_dict()[k], v, **TOL, msg=k)
+    frames = torch.rand(4, 2, 3, 96, 96, generator=torch.Generator().manual_seed(0))
+    pos = torch.zeros(4, 2, 2)
+    with torch.no_grad():
+        torch.testing.assert_close(pa.model.encode(frames, pos), pb.model.encode(frames, pos), rtol=1e-3, atol=1e-4)

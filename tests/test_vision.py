@@ -31,6 +31,7 @@ def test_encoders_give_features_and_have_the_published_sizes():
     assert small < 500_000
     r = ResNet18Encoder()
     trunk = sum(p.numel() for n, p in r.named_parameters() if not n.startswith("head"))
+    assert not any(n.endswith("keypoints.bias") for n, _ in r.named_parameters())  # a softmax ignores a bias
     # torchvision's resnet18 has 11,689,512 parameters with its 512 x 1000 classifier (GroupNorm has BatchNorm's
     # affine parameters, so the count is the same)
     assert trunk + 512 * 1000 + 1000 == 11_689_512
@@ -42,7 +43,6 @@ def test_spatial_softmax_finds_a_peak_at_its_image_coordinates():
     ss = SpatialSoftmax(1, num_keypoints=1)
     with torch.no_grad():
         ss.keypoints.weight.fill_(1.0)
-        ss.keypoints.bias.zero_()
     fmap = torch.zeros(1, 1, 5, 9)
     fmap[0, 0, 2, 6] = 100.0
     np.testing.assert_allclose(ss(fmap)[0].detach().numpy(), [6 / 8 * 2 - 1, 2 / 4 * 2 - 1], atol=1e-6)

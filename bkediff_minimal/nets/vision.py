@@ -15,8 +15,8 @@ to the feature vector (LeRobot's ``DiffusionRgbEncoder``).
   parameter count against torchvision's published 11,689,512 for ``resnet18`` (with its 1000-class head).
 * `SmallCNNEncoder`: four 3 x 3 convolutions with GroupNorm and ReLU (16, 32, 64, 64 channels, strides 2, 2, 2,
   1: an 11 x 11 map of an 84-pixel crop), the spatial softmax and the same head: 67k parameters, for the 2-core
-  profiles. Of the widths and strides `benchmarks/vision_throughput.py` compares, it trains about 2.7 times as
-  many samples per second as strides 2, 2, 1, 1 with 32-64-64-64 channels.
+  profiles: of the widths and strides `benchmarks/vision_throughput.py` compares, it trains the most samples per
+  second (several times those of strides 2, 2, 1, 1 with 32-64-64-64 channels).
 
 `crop_frames` is the augmentation: a random crop (84 of 96 pixels) per sample in training, the centre crop in
 evaluation, as Diffusion Policy's ``crop_shape=(84, 84)``.
@@ -33,7 +33,9 @@ class SpatialSoftmax(nn.Module):
 
     def __init__(self, in_channels: int, num_keypoints: int = 32):
         super().__init__()
-        self.keypoints = nn.Conv2d(in_channels, num_keypoints, kernel_size=1)
+        # no bias: a constant added to a map is removed by its softmax, so a bias would be a parameter without a
+        # gradient (round-off only, which Adam's normalized step would turn into lr-sized random walks)
+        self.keypoints = nn.Conv2d(in_channels, num_keypoints, kernel_size=1, bias=False)
         self.num_keypoints = int(num_keypoints)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -128,20 +130,28 @@ class SmallCNNEncoder(nn.Module):
         return self.head(self.trunk(x))
 
 
-def crop_frames(frames: torch.Tensor, size: int, generator: torch.Generator | None = None) -> torch.Tensor:
+def crop_offsets(n: int, height: int, width: int, size: int, generator: torch.Generator) -> torch.Tensor:
+    """(n, 2) random (top, left) offsets of `size` crops in height x width frames, drawn from `generator`."""
+    top = torch.randint(0, height - size + 1, (n,), generator=generator)
+    left = torch.randint(0, width - size + 1, (n,), generator=generator)
+    return torch.stack([top, left], dim=1)
+
+
+def crop_frames(frames: torch.Tensor, size: int, generator: torch.Generator | None = None,
+                offsets: torch.Tensor | None = None) -> torch.Tensor:
     """Square crops of side `size` of frames (..., C, H, W): at a random offset per frame drawn from `generator`
-    (training), or the centre crop when `generator` is None (evaluation)."""
+    (training), at the given (n, 2) `offsets` (one per frame, `crop_offsets`), or the centre crop when neither is
+    given (evaluation)."""
     *lead, c, h, w = frames.shape
     if not 1 <= size <= min(h, w):
         raise ValueError(f"crop size must lie in [1, {min(h, w)}] for {h} x {w} frames, got {size}")
-    if generator is None:
+    if generator is None and offsets is None:
         top, left = (h - size) // 2, (w - size) // 2
         return frames[..., top:top + size, left:left + size]
     flat = frames.reshape(-1, c, h, w)
     n = flat.shape[0]
-    top = torch.randint(0, h - size + 1, (n,), generator=generator)
-    left = torch.randint(0, w - size + 1, (n,), generator=generator)
-    rows = (top[:, None] + torch.arange(size))[:, None, :, None]  # (n, 1, size, 1)
-    cols = (left[:, None] + torch.arange(size))[:, None, None, :]  # (n, 1, 1, size)
+    offsets = crop_offsets(n, h, w, size, generator) if offsets is None else offsets.reshape(n, 2)
+    rows = (offsets[:, :1] + torch.arange(size))[:, None, :, None]  # (n, 1, size, 1)
+    cols = (offsets[:, 1:] + torch.arange(size))[:, None, None, :]  # (n, 1, 1, size)
     out = flat[torch.arange(n)[:, None, None, None], torch.arange(c)[None, :, None, None], rows, cols]
     return out.reshape(*lead, c, size, size)

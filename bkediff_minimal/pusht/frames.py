@@ -70,6 +70,11 @@ class FrameBuffer:
     def __len__(self) -> int:
         return len(self.frames)
 
+    @property
+    def shape(self) -> tuple:
+        """(frames, height, width, 3) of the rendered frames."""
+        return self.frames.shape
+
     def __getitem__(self, rows) -> np.ndarray:
         slot = self._slot[np.asarray(rows)]
         if (slot < 0).any():

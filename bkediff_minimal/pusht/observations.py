@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..nets.vision import ResNet18Encoder, SmallCNNEncoder, crop_frames
+from ..nets.vision import ResNet18Encoder, SmallCNNEncoder, crop_frames, crop_offsets
 from .kinds import ENCODERS, ENV_OBS_TYPE, OBSERVATIONS
 
 __all__ = ["ENCODERS", "ENV_OBS_TYPE", "OBSERVATIONS", "FrameHistory", "WindowFrames", "as_observations",
@@ -81,11 +81,21 @@ class WindowFrames:
     def __len__(self) -> int:
         return len(self.rows)
 
-    def batch(self, idx, generator: torch.Generator | None = None) -> FrameHistory:
+    def batch(self, idx, generator: torch.Generator | None = None, keep=None) -> FrameHistory:
+        """The windows `idx`; with `keep`, only those rows of the batch, their crops drawn as for the whole batch
+        (a data-parallel rank's shard crops as the single process would)."""
         idx = np.asarray(idx)
-        px = torch.from_numpy(np.ascontiguousarray(self.frames[self.rows[idx]])).permute(0, 1, 4, 2, 3)
+        offsets = None
         if generator is not None:
-            px = crop_frames(px, self.crop, generator)
+            h, w = self.frames.shape[1:3]
+            offsets = crop_offsets(len(idx) * self.rows.shape[1], h, w, self.crop, generator)
+            offsets = offsets.reshape(len(idx), self.rows.shape[1], 2)
+        if keep is not None:  # a slice or an index array
+            idx = idx[keep]
+            offsets = None if offsets is None else offsets[keep]
+        px = torch.from_numpy(np.ascontiguousarray(self.frames[self.rows[idx]])).permute(0, 1, 4, 2, 3)
+        if offsets is not None:
+            px = crop_frames(px, self.crop, offsets=offsets)
         return FrameHistory(px, self.agent_pos[torch.as_tensor(idx)])
 
     def __getitem__(self, idx) -> FrameHistory:

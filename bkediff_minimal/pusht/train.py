@@ -390,8 +390,8 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
     # an image policy's random crops: their own generator, so the steps and noise draws are the state arms'
     crop_gen = torch.Generator().manual_seed(cfg.seed + 2) if policy.image else None
 
-    def obs_batch(idx):
-        return obs_n.batch(idx, crop_gen).to(dev) if policy.image else obs_n[idx]
+    def obs_batch(idx, rows):  # this rank's rows of the global batch idx (an image's crops drawn for all of it)
+        return obs_n.batch(idx, crop_gen, keep=rows).to(dev) if policy.image else obs_n[idx[rows]]
 
     model = policy.model
     ema = copy.deepcopy(model).requires_grad_(False) if ctx.is_main else None  # the EMA lives on rank 0
@@ -464,8 +464,9 @@ def train_policy(cfg: PolicyTrainConfig, workdir: str | Path, data: dict | None 
         idx = perm[pos * B:(pos + 1) * B]  # the global batch; the steps and noise are drawn for all of it
         t, eta = draw_steps_and_noise(len(idx), (len(idx), *act_n.shape[1:]), policy.noise, policy.schedule,
                                       generator=gen, dtype=act_n.dtype)
+        obs = obs_batch(idx, rows)
         idx, t, eta = idx[rows], t[rows].to(dev), eta[rows].to(dev)  # this rank's shard (all rows for one rank)
-        loss = policy.compute_loss(act_n[idx], obs_batch(idx), t, eta, loss_fn, net=net)
+        loss = policy.compute_loss(act_n[idx], obs, t, eta, loss_fn, net=net)
         optimizer_step(loss, opt, sched)
         if ema is not None:
             ema_update(ema, model, ema_decay(k, cfg.ema_power, cfg.ema_max))
