@@ -27,6 +27,7 @@ parts:
       - file: book/11_pusht_training
       - file: book/12_pusht_residual
       - file: book/13_pusht_cm_failure
+      - file: book/14_pusht_vision
       - file: book/19_problems_pusht
   - caption: Manufacturing
     chapters:

@@ -17,11 +17,12 @@ def markdown(header: list[str], rows: list[list]) -> str:
     return "\n".join(lines)
 
 
-def claims(ids, profile: str | None = None) -> str:
-    """The report's rows for the claim ids `ids` (id, claim, paper, measured, status, note)."""
+def claims(ids, profile: str | None = None, images: bool = False) -> str:
+    """The report's rows for the claim ids `ids` (id, claim, paper, measured, status, note; with `images`, the
+    vision study's answer beside the state study's)."""
     from .. import report
 
-    keys = ("id", "claim", "paper", "measured", "status", "note")
+    keys = ("id", "claim", "paper", "measured", "status", *(("images",) if images else ()), "note")
     rows = [[r[k] for k in keys] for r in report.claims_table(profile) if r["id"] in set(ids)]
     return markdown(list(keys), rows)
 

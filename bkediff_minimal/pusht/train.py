@@ -146,8 +146,8 @@ class PolicyTrainConfig(ExperimentConfig, _SpecFields):
     # chapter; ``paper`` is the paper's setup P15 (ResNet-18, ~8M-parameter U-Net, lr 1e-4) for a GPU.
     IMAGE_SIZES: ClassVar[dict] = {
         "ci": dict(SIZES["ci"], obs="image"),
-        "book": dict(obs="image", down_dims=(16, 32, 64), diffusion_step_embed_dim=16, batch_size=64, steps=1200,
-                     n_demos=60),
+        "book": dict(obs="image", down_dims=(16, 32, 64), diffusion_step_embed_dim=16, batch_size=64, steps=600,
+                     n_demos=40),
         "full": dict(obs="image", down_dims=(16, 32, 64), diffusion_step_embed_dim=16, batch_size=128, steps=6500),
         "paper": dict(obs="image", encoder="resnet18", down_dims=(88, 176, 352), diffusion_step_embed_dim=128,
                       batch_size=64, steps=100_000, warmup_steps=500, lr=1e-4),
