@@ -411,25 +411,33 @@ def p13(*, mse: dict, cm: dict, mixed: dict, seeds: str = "") -> Decision:
 
 @rule("P15")
 def p15(*, params: int, paper_profile_params: int, lr: float, paper_profile_lr: float, t_p: int,
-        seeds_finished: dict, image_features: bool = False, headline_arms=("white-mse", "colored-cm")) -> Decision:
-    """The setup, item by item, for the run the headline numbers come from (the recorded full study): horizon,
-    ~8M-parameter ConditionalUnet1D, ResNet-18 image features, AdamW lr 1e-4, 5 seeds (counted over finished
-    units of the headline arms). Reproduced if every item matches; partly if the horizon matches (the method's
-    grid) but others do not; not reproduced if the horizon differs."""
+        seeds_finished: dict, image_features: bool = False, encoder: str = "", observation: str = "",
+        headline_arms=("white-mse", "colored-cm")) -> Decision:
+    """The setup, item by item, for the run the headline numbers come from (a recorded study): horizon,
+    ~8M-parameter ConditionalUnet1D, image observations, ResNet-18 image features, AdamW lr 1e-4, 5 seeds
+    (counted over finished units of the headline arms). `observation` ('state' or 'image'; default from
+    `image_features`) and `encoder` (the image encoder, '' for a state policy) say what the policies read. Reproduced
+    if every item matches; partly if the horizon matches (the method's grid) but others do not; not reproduced if the
+    horizon differs."""
+    observation = observation or ("image" if image_features else "state")
+    encoder = encoder or ("resnet18" if image_features else "")
     n_seeds = min((seeds_finished.get(a, 0) for a in headline_arms), default=0)
     items = {"t_p = 16": t_p == P15_PAPER["t_p"],
              "~8M parameters": abs(params / P15_PAPER["params"] - 1) <= P15_PARAMS_TOL,
-             "ResNet-18 image features": bool(image_features),
+             "image observations": observation == "image",
+             "ResNet-18 image features": encoder == "resnet18",
              "AdamW lr 1e-4": math.isclose(lr, P15_PAPER["lr"]),
              "5 seeds": n_seeds >= P15_PAPER["seeds"]}
     status = "reproduced" if all(items.values()) else "partly" if items["t_p = 16"] else "not reproduced"
     seeds_txt = ", ".join(f"{a} {n}" for a, n in seeds_finished.items())
-    measured = (f"{'image' if image_features else 'state'}-based policy, ConditionalUnet1D with {params:,} parameters "
-                f"({paper_profile_params:,} in the paper profile), t_p = {t_p}, AdamW lr {lr:g} (paper profile: "
-                f"{paper_profile_lr:g}); finished seeds per arm in the recorded study: {seeds_txt or 'none'}")
+    reads = f"image-based policy ({encoder} encoder)" if observation == "image" else "state-based policy"
+    measured = (f"{reads}, ConditionalUnet1D with {params:,} parameters ({paper_profile_params:,} in the paper "
+                f"profile), t_p = {t_p}, AdamW lr {lr:g} (paper profile: {paper_profile_lr:g}); finished seeds per "
+                f"arm in the recorded study: {seeds_txt or 'none'}")
     note = ("Matches: " + ", ".join(k for k, v in items.items() if v) + "; differs: "
             + (", ".join(k for k, v in items.items() if not v) or "nothing")
-            + ". The state observation, 1M net and lr 1e-3 are chosen for 2 CPU cores (the paper profile keeps "
-              "8M / 1e-4 / 5 seeds for a GPU); seeds are counted over finished units, not the plan.")
+            + ". Sizes, encoder and lr are chosen for 2 CPU cores (the paper profile keeps ResNet-18, ~8M, 1e-4 and "
+              "5 seeds for a GPU); seeds are counted over finished units, not the plan.")
     return Decision("P15", measured, {"params": params, "paper_profile_params": paper_profile_params, "lr": lr,
-                                      "seeds_finished": seeds_finished, "items": items}, status, note, seeds="—")
+                                      "seeds_finished": seeds_finished, "items": items, "observation": observation,
+                                      "encoder": encoder}, status, note, seeds="—")

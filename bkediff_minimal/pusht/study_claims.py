@@ -73,8 +73,8 @@ def _protocol_readings(study: dict) -> dict:
     """For the recorded study: the recorded evaluation protocol's differences CM - MSE, each arm pooled over every
     seed of it the protocol scored and paired over the same episodes (`pusht.protocol.pooled_difference`):
     {'score' | 'success': {convention: interval}}; {} for a live study or without a recorded protocol."""
-    if "summary" not in study:  # a live study: its own policies, not the recorded ones the protocol scored
-        return {}
+    if "summary" not in study or study.get("obs", "state") != "state":  # a live study's own policies, or the
+        return {}  # vision study's: not the recorded state policies the protocol scored
     rec = recorded_protocol()
     if rec is None or CM_ARM not in rec["config"]["arms"] or MSE_ARM not in rec["config"]["arms"]:
         return {}
@@ -154,4 +154,21 @@ def claims(study: dict) -> list[dict]:
         mixed = {a: metric(ALPHA_ARMS[a], "score") for a in (0.5, 0.75) if has(ALPHA_ARMS[a])}
         out.append(decide("P13", mse=metric(MSE_ARM, "score"), cm=metric(CM_ARM, "score"), mixed=mixed,
                           seeds=_seeds_str(study, [MSE_ARM, CM_ARM] + [ALPHA_ARMS[a] for a in mixed])))
+    if study.get("obs") == "image" and has(MSE_ARM):  # the vision study answers the setup claim for its setting
+        out.append(_p15_image(study))
     return [d.as_record() for d in out]
+
+
+def _p15_image(study: dict):
+    """P15 for a vision study: its units' configuration against the paper's setup."""
+    from .policy import DiffusionPolicy  # torch: only to count the vision policy's U-Net
+    from .train import PolicyTrainConfig
+
+    c = arm_units(study, MSE_ARM)[0]["train"]["config"]
+    cfg = PolicyTrainConfig(**{k: v for k, v in c.items() if k != "__class__"})
+    paper = PolicyTrainConfig.for_profile("paper", obs="image")
+    count = lambda spec: sum(p.numel() for p in DiffusionPolicy(spec).model.unet.parameters())  # noqa: E731
+    arms = list(dict.fromkeys(u["arm"] for u in study["units"]))
+    return decide("P15", params=count(cfg.policy_spec()), paper_profile_params=count(paper.policy_spec()), lr=cfg.lr,
+                  paper_profile_lr=paper.lr, t_p=cfg.pred_horizon, observation="image", encoder=cfg.encoder,
+                  seeds_finished={a: len(arm_units(study, a)) for a in arms})

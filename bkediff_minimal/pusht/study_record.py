@@ -52,9 +52,10 @@ def record(cfg: PushTStudyConfig, root: str | Path | None = None, profile: str =
     for u in study["units"]:
         t = u["train"]
         units.append(dict(name=u["name"], arm=u["arm"], seed=u["seed"],
-                          train={k: t[k] for k in ("wall_s", "samples_per_s", "samples", "flops_per_sample",
-                                                   "train_tflop", "matmul_peak_gflops", "fraction_of_peak",
-                                                   "torch_threads", "host", "load_avg")},
+                          train={**{k: t[k] for k in ("wall_s", "samples_per_s", "samples", "flops_per_sample",
+                                                      "train_tflop", "matmul_peak_gflops", "fraction_of_peak",
+                                                      "torch_threads", "host", "load_avg")},
+                                 **({"config": t["config"]} if cfg.obs == "image" else {})},  # P15 reads it
                           final={k: t["history"][k][-1] for k in ("train_loss", "val_loss", "val_mse", "ema_val_loss",
                                                                    "ema_val_mse")},
                           eval={s: {k: e[k] for k in ("score", "success_rate", "score_long", "success_rate_long",
@@ -200,7 +201,7 @@ def recorded_study(experiment: str = EXPERIMENT) -> dict | None:
         n = u["name"]
         hist = rec["curves"][n]["history"]
         batch = int(round(u["train"]["samples"] / hist["step"][-1]))
-        train = dict(u["train"], history=hist, config={"batch_size": batch})
+        train = dict(u["train"], history=hist, config=u["train"].get("config", {"batch_size": batch}))
         evals = {}
         for s, e in u["eval"].items():
             mr = ep.get(f"{n}/max_reward") if s == S else ep.get(f"{n}/{s}/max_reward")
@@ -217,6 +218,7 @@ def recorded_study(experiment: str = EXPERIMENT) -> dict | None:
         units.append(dict(name=n, arm=u["arm"], seed=u["seed"], train=train, eval=evals, diag=diag,
                           done={"source_hash": u["source_hash"], "finished": u["finished"]}, note=u.get("note", "")))
     return {"units": units, "planned": rec["planned"], "complete": rec["complete"], "sampler": S,
+            "obs": rec["config"].get("obs", "state"),
             "samplers": rec["config"]["samplers"], "score_steps": ss, "max_steps": rec["config"]["max_steps"],
             "episodes": ep, "summary": rec, "provenance": rec["provenance"], "weights": rec["weights"],
             "stale": rec["stale"]}

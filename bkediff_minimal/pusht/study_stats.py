@@ -35,7 +35,7 @@ def collect(cfg: PushTStudyConfig, root: str | Path) -> dict:
             d = load_unit(w)
             d.update(arm=arm, seed=seed)
             units.append(d)
-    return {"units": units, "planned": list(cfg.plan), "complete": len(units) == len(cfg.plan),
+    return {"units": units, "planned": list(cfg.plan), "complete": len(units) == len(cfg.plan), "obs": cfg.obs,
             "sampler": cfg.samplers[0], "samplers": list(cfg.samplers), "score_steps": cfg.score_steps,
             "max_steps": cfg.max_steps}
 
