@@ -18,6 +18,7 @@ to the feature vector (LeRobot's ``DiffusionRgbEncoder``).
   profiles: of the widths and strides `benchmarks/vision_throughput.py` compares, it trains the most samples per
   second (several times those of strides 2, 2, 1, 1 with 32-64-64-64 channels).
 
+`ImageConditionedUnet` joins an encoder and the ConditionalUnet1D into one denoiser of image histories.
 `crop_frames` is the augmentation: a random crop (84 of 96 pixels) per sample in training, the centre crop in
 evaluation, as Diffusion Policy's ``crop_shape=(84, 84)``.
 """
@@ -26,6 +27,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from .conditional_unet1d import ConditionalUnet1D
 
 
 class SpatialSoftmax(nn.Module):
@@ -155,3 +158,29 @@ def crop_frames(frames: torch.Tensor, size: int, generator: torch.Generator | No
     cols = (offsets[:, 1:] + torch.arange(size))[:, None, None, :]  # (n, 1, 1, size)
     out = flat[torch.arange(n)[:, None, None, None], torch.arange(c)[None, :, None, None], rows, cols]
     return out.reshape(*lead, c, size, size)
+
+
+class ImageConditionedUnet(nn.Module):
+    """The denoiser of an image policy: an encoder of each frame (`nets.vision`) and the ConditionalUnet1D, one
+    module, so that the optimizer, the EMA and data-parallel training see both (the encoder trains end to end).
+
+    ``forward(x, t, pixels, agent_pos)``: pixels (B, T, 3, s, s) float in [0, 1] (frames wider than the crop are
+    centre-cropped), agent_pos (B, T, 2) normalized; the global condition is the T frames' features and agent
+    positions, concatenated (B, T (feature_dim + 2)). `encode` computes it once per action chunk for the sampler.
+    """
+
+    def __init__(self, unet: ConditionalUnet1D, encoder: nn.Module, crop_size: int):
+        super().__init__()
+        self.unet, self.encoder, self.crop_size = unet, encoder, int(crop_size)
+
+    def encode(self, pixels: torch.Tensor, agent_pos: torch.Tensor) -> torch.Tensor:
+        if pixels.shape[-1] != self.crop_size:
+            pixels = crop_frames(pixels, self.crop_size)  # the centre crop (training crops before the call)
+        b, t = pixels.shape[:2]
+        # channels-last: oneDNN's faster convolution layout on CPUs (benchmarks/vision_throughput.py)
+        x = pixels.reshape(b * t, *pixels.shape[2:]).contiguous(memory_format=torch.channels_last)
+        feats = self.encoder(x).reshape(b, t, -1)
+        return torch.cat([feats, agent_pos.to(feats.dtype)], dim=-1).reshape(b, -1)
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor, pixels: torch.Tensor, agent_pos: torch.Tensor):
+        return self.unet(x, t, self.encode(pixels, agent_pos))

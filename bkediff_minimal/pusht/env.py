@@ -33,6 +33,8 @@ import pymunk
 
 from ..errors import UserError
 from .geometry import AGENT_RADIUS, BAR, GOAL_POSE, STEM, SUCCESS_THRESHOLD, coverage as _coverage, reward_from_coverage
+from .kinds import ENV_OBS_TYPE
+from .starts import SEED_CONVENTIONS, sample_initial_state, sample_initial_state_gym  # noqa: F401 (re-exported)
 
 K_P = 100.0
 K_V = 20.0
@@ -47,32 +49,7 @@ ACTION_DIM = 2
 ACTION_LIMIT = 1.0e4
 
 
-SEED_CONVENTIONS = ("dp", "gym")
 OBS_TYPES = ("state", "pixels", "pixels_agent_pos", "both")
-
-
-def sample_initial_state_gym(seed: int) -> np.ndarray:
-    """gym-pusht's own start state of ``reset(seed=seed)``: gymnasium seeds ``np_random`` as
-    ``Generator(PCG64(SeedSequence(seed)))`` and gym-pusht draws integers in [50, 450) x [50, 450) for the agent,
-    [100, 400) x [100, 400) for the block and an angle uniform in [-pi, pi) (the protocol LeRobot evaluates with)."""
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(int(seed))))
-    return np.array([rng.integers(50, 450), rng.integers(50, 450), rng.integers(100, 400), rng.integers(100, 400),
-                     rng.uniform(-np.pi, np.pi)], dtype=float)
-
-
-def sample_initial_state(seed: int, convention: str = "dp") -> np.ndarray:
-    """Start state of seed `seed`: Diffusion Policy's legacy convention (``'dp'``, see the module docstring) or
-    gym-pusht's own ``reset(seed)`` (``'gym'``, `sample_initial_state_gym`)."""
-    if convention == "gym":
-        return sample_initial_state_gym(seed)
-    if convention != "dp":
-        raise ValueError(f"seed_convention={convention!r}; expected one of {SEED_CONVENTIONS}")
-    rs = np.random.RandomState(seed=seed)
-    return np.array([
-        rs.randint(50, 450), rs.randint(50, 450),
-        rs.randint(100, 400), rs.randint(100, 400),
-        rs.randn() * 2 * np.pi - np.pi,
-    ], dtype=float)
 
 
 class PushTSim:
@@ -269,3 +246,18 @@ class PushTEnv:
         if self.obs_type == "pixels_agent_pos":
             return {"pixels": img, "agent_pos": self.state()[:2]}
         return {"state": self.state(), "pixels": img}
+
+
+ENVIRONMENTS = ("project", "gym-pusht")
+
+
+def make_env(env: str = "project", observation: str = "state"):
+    """The environment an episode runs in: the project's `PushTEnv` or gym-pusht's own (`gym_env.GymPushTEnv`), giving
+    the observations of kind `observation` ('state' or 'image', `pusht.kinds`)."""
+    if env == "project":
+        return PushTEnv(obs_type=ENV_OBS_TYPE[observation])
+    if env == "gym-pusht":
+        from .gym_env import GymPushTEnv  # gym-pusht (and its gymnasium) load only when asked for
+
+        return GymPushTEnv(obs_type=ENV_OBS_TYPE[observation])
+    raise ValueError(f"env={env!r}; expected one of {ENVIRONMENTS}")

@@ -42,22 +42,8 @@ import numpy as np
 from ..errors import UserError, check_int
 from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
-from .env import SEED_CONVENTIONS, PushTEnv
-from .kinds import ENV_OBS_TYPE, stack_history
-
-ENVIRONMENTS = ("project", "gym-pusht")
-
-
-def make_env(env: str = "project", observation: str = "state"):
-    """The environment an episode runs in: the project's `PushTEnv` or gym-pusht's own (`gym_env.GymPushTEnv`), giving
-    the observations of kind `observation` ('state' or 'image', `pusht.kinds`)."""
-    if env == "project":
-        return PushTEnv(obs_type=ENV_OBS_TYPE[observation])
-    if env == "gym-pusht":
-        from .gym_env import GymPushTEnv  # gym-pusht (and its gymnasium) load only when asked for
-
-        return GymPushTEnv(obs_type=ENV_OBS_TYPE[observation])
-    raise ValueError(f"env={env!r}; expected one of {ENVIRONMENTS}")
+from .env import ENVIRONMENTS, SEED_CONVENTIONS, make_env
+from .kinds import stack_history
 
 
 def _observation(policy) -> str:

@@ -18,7 +18,7 @@ with warnings.catch_warnings():  # gym-pusht's imports warn about pygame's and g
     import gym_pusht  # noqa: F401  (registers gym_pusht/PushT-v0)
     import gymnasium as gym
 
-from .env import sample_initial_state
+from .starts import sample_initial_state
 
 ENV_ID = "gym_pusht/PushT-v0"
 

@@ -42,7 +42,7 @@ from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample
 from ..errors import UserError, check_finite_array
 from ..experiments.artifacts import load_state_dict, read_state_file, save_state_dict
 from ..nets import ConditionalUnet1D, FrozenInference
-from ..nets.vision import crop_frames
+from ..nets.vision import ImageConditionedUnet
 from ..training import LossFn, denoising_loss
 from .normalizer import MinMaxNormalizer
 from .observations import FrameHistory, make_encoder
@@ -68,32 +68,6 @@ def _decode_json(t: torch.Tensor) -> dict:
 
 
 AGENT_POS_DIM = 2  # what an image policy reads of the state besides its frames: the agent's position
-
-
-class ImageConditionedUnet(nn.Module):
-    """The denoiser of an image policy: an encoder of each frame (`nets.vision`) and the ConditionalUnet1D, one
-    module, so that the optimizer, the EMA and data-parallel training see both (the encoder trains end to end).
-
-    ``forward(x, t, pixels, agent_pos)``: pixels (B, T, 3, s, s) float in [0, 1] (frames wider than the crop are
-    centre-cropped), agent_pos (B, T, 2) normalized; the global condition is the T frames' features and agent
-    positions, concatenated (B, T (feature_dim + 2)). `encode` computes it once per action chunk for the sampler.
-    """
-
-    def __init__(self, unet: ConditionalUnet1D, encoder: nn.Module, crop_size: int):
-        super().__init__()
-        self.unet, self.encoder, self.crop_size = unet, encoder, int(crop_size)
-
-    def encode(self, pixels: torch.Tensor, agent_pos: torch.Tensor) -> torch.Tensor:
-        if pixels.shape[-1] != self.crop_size:
-            pixels = crop_frames(pixels, self.crop_size)  # the centre crop (training crops before the call)
-        b, t = pixels.shape[:2]
-        # channels-last: oneDNN's faster convolution layout on CPUs (benchmarks/vision_throughput.py)
-        x = pixels.reshape(b * t, *pixels.shape[2:]).contiguous(memory_format=torch.channels_last)
-        feats = self.encoder(x).reshape(b, t, -1)
-        return torch.cat([feats, agent_pos.to(feats.dtype)], dim=-1).reshape(b, -1)
-
-    def forward(self, x: torch.Tensor, t: torch.Tensor, pixels: torch.Tensor, agent_pos: torch.Tensor):
-        return self.unet(x, t, self.encode(pixels, agent_pos))
 
 
 class DiffusionPolicy(nn.Module):
