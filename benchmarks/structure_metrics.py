@@ -134,7 +134,7 @@ def main() -> None:
                 pkg_edges[package_of(m)].add(package_of(t))
     mod_cycles, pkg_cycles = cycles(edges), cycles(pkg_edges)
     arm_files, factories, lines, big = defaultdict(set), [], {}, []
-    for mod, f in mods.items():
+    for f in mods.values():
         text = f.read_text()
         tree = ast.parse(text)
         n = len(text.splitlines())

@@ -130,6 +130,8 @@ CLI_CASES = [
     ("eval-out-unwritable", "pusht-policy-eval --episodes 2 --max-steps 8 --policy {f:policy} --out {f:afile}/s.json",
      E, 2, "--out", ()),
     ("eval-episodes-not-int", PE + " --policy {f:policy} --episodes 2.5", E, 2, "--episodes", ("{tmp}/s.json",)),
+    ("eval-env-bogus", PE + " --policy {f:policy} --env gym", E, 2, "--env", ("{tmp}/s.json",)),
+    ("eval-batch-0", PE + " --policy {f:policy} --batch 0", E, 2, "--batch", ("{tmp}/s.json",)),
     # pusht-evaluate (expert / random)
     ("evaluate-episodes-0", "pusht-evaluate --episodes 0", E, 2, "--episodes", ()),
     ("evaluate-seed-negative", "pusht-evaluate --seed-start -3", E, 2, "--seed-start", ()),
@@ -171,6 +173,12 @@ CLI_CASES = [
     ("train-dataset-wrong-arrays", "pusht-train --profile ci --no-progress --dataset {f:other_npz} --out {tmp}/p.pt",
      E, 2, "--dataset", OUT_T),
     ("train-n-demos-too-many", PT + " --n-demos 1000", E, 2, "--n-demos", OUT_T),
+    # image policies: the observation kind, the encoder, demonstrations without frames or seeds, a missing zarr
+    ("train-obs-bogus", PT + " --obs pixels", E, 2, "--obs", OUT_T),
+    ("train-encoder-without-image", PT + " --encoder resnet18", E, 2, "--encoder", OUT_T),
+    ("train-image-no-seeds", PT + " --obs image", E, 2, "--dataset", OUT_T),
+    ("train-image-zarr-missing", "pusht-train --profile ci --obs image --no-progress --dataset {tmp}/none.zarr "
+     "--out {tmp}/p.pt", E, 2, "--dataset", OUT_T),
     ("train-out-unwritable", "pusht-train --profile ci --no-progress --dataset {f:demos} --out {f:afile}/p.pt", E, 2,
      "--out", ()),
     ("train-workdir-unwritable", PT + " --workdir {f:afile}/w", E, 2, "--workdir", OUT_T),
@@ -178,6 +186,7 @@ CLI_CASES = [
      ("{tmp}/p.pt", "{tmp}/p.pt.history.json")),
     # pusht-study
     ("study-jobs-0", "pusht-study --profile ci --jobs 0 --root {tmp}/study", E, 2, "--jobs", ("{tmp}/study",)),
+    ("study-obs-bogus", "pusht-study --profile ci --obs pixels --root {tmp}/study", E, 2, "--obs", ("{tmp}/study",)),
     ("study-max-minutes-nan", "pusht-study --profile ci --max-minutes nan --root {tmp}/study", E, 2, "--max-minutes",
      ("{tmp}/study",)),
     ("study-profile-bogus", "pusht-study --profile bogus", E, 2, "--profile", ()),

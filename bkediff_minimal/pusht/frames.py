@@ -98,6 +98,9 @@ def demonstration_frames(data: dict | None = None, episodes=None, show_progress:
     n = len(data["states"])
     if "frames" in data:
         return FrameBuffer(data["frames"], np.arange(n), n)
+    if "seeds" not in data:
+        raise ValueError("the demonstrations carry neither frames nor the seeds to replay them from (a file written "
+                         "by pusht-dataset has both seeds and states)")
     eps = sorted({int(e) for e in (range(len(data["episode_ends"])) if episodes is None else episodes)})
     rows = episode_rows(data, eps)
 

@@ -139,6 +139,10 @@ def _train_run(args: argparse.Namespace) -> int:
 
     cfg = PolicyTrainConfig.for_profile(args.profile, **overrides)
     data = _load_dataset(cfg.dataset)
+    if cfg.obs == "image" and "frames" not in data and "seeds" not in data:  # frames are replayed from the seeds
+        raise UserError("the demonstrations carry neither frames nor the seeds to replay them from", "--dataset",
+                        cfg.dataset or "(shipped)", "a file written by pusht-dataset, or a zarr replay buffer with "
+                        "data/img, for --obs image")
     n_eps = len(data["episode_ends"])
     if cfg.n_val_episodes >= n_eps:
         raise UserError("too few episodes in the dataset", "--dataset", cfg.dataset or "(shipped)",
