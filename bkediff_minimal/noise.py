@@ -8,8 +8,14 @@ solve (the precision weighting of substitution II; never an explicit inverse). `
 with L = I, so a training loop or sampler switches between the paper's arms by swapping the object.
 
 Tensors are laid out (..., t_p, channels): the time axis is -2, as in Diffusion Policy's (B, T, action_dim).
+
+Every part of the library builds its noise law from a `NoiseSpec` through `noise_law`; `COVARIANCES` maps each
+family's name to its constructor, so a new covariance is one entry there (and its test).
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
@@ -142,3 +148,30 @@ class ColoredNoise(GaussianNoise):
         L, jitter = stable_cholesky(self.K, max_jitter=max_jitter, name=f"Matern-{nu:g} Gram matrix (t_p={t_p})")
         self.length_scale, self.variance, self.nu = float(length_scale), float(variance), float(nu)
         super().__init__(L, jitter=jitter, name=f"matern{nu:g}(l={length_scale:g})", dtype=dtype)
+
+
+@dataclass(frozen=True)
+class NoiseSpec:
+    """A noise law on the grid of `t_p` points: the covariance family `kind` (a key of `COVARIANCES`: 'white', C = I;
+    'colored', the Matérn-nu Gram matrix of `length_scale` and `variance`) and its parameters."""
+
+    kind: str
+    t_p: int
+    length_scale: float = 0.3
+    variance: float = 1.0
+    nu: float = 1.5
+
+
+# each covariance family, by name: spec and dtype -> the noise law
+COVARIANCES: dict[str, Callable[[NoiseSpec, torch.dtype], GaussianNoise]] = {
+    "white": lambda s, dtype: WhiteNoise(int(s.t_p), dtype=dtype),
+    "colored": lambda s, dtype: ColoredNoise(int(s.t_p), length_scale=s.length_scale, variance=s.variance, nu=s.nu,
+                                             dtype=dtype),
+}
+
+
+def noise_law(spec: NoiseSpec, dtype: torch.dtype = torch.float32) -> GaussianNoise:
+    """The noise law of `spec` (`COVARIANCES[spec.kind]`)."""
+    if spec.kind not in COVARIANCES:
+        raise ValueError(f"noise kind must be one of {tuple(COVARIANCES)}, got {spec.kind!r}")
+    return COVARIANCES[spec.kind](spec, dtype)

@@ -21,7 +21,7 @@ from .errors import check_fields, check_int
 from .experiments import artifacts
 from .experiments.config import ExperimentConfig
 from .nets import ConditionalUnet1D, count_parameters
-from .noise import ColoredNoise, GaussianNoise, WhiteNoise
+from .noise import GaussianNoise, NoiseSpec, noise_law
 from .training import train_denoiser
 
 ARMS = {  # name: (training/reverse noise, loss)
@@ -80,11 +80,8 @@ class ToyDiffusionConfig(ExperimentConfig):
 
 
 def make_noise(kind: str, cfg: ToyDiffusionConfig) -> GaussianNoise:
-    if kind == "white":
-        return WhiteNoise(cfg.t_p)
-    if kind == "colored":
-        return ColoredNoise(cfg.t_p, length_scale=cfg.length_scale)
-    raise ValueError(f"noise kind must be 'white' or 'colored', got {kind!r}")
+    """The toy's noise of `kind` ('white' or 'colored': Matérn-3/2 of the config's length scale, sigma^2 = 1)."""
+    return noise_law(NoiseSpec(kind, cfg.t_p, length_scale=cfg.length_scale))
 
 
 def make_model(cfg: ToyDiffusionConfig) -> ConditionalUnet1D:
@@ -123,7 +120,7 @@ def run_toy(cfg: ToyDiffusionConfig, refresh: bool = False) -> dict:
                 g = torch.Generator().manual_seed(cfg.seed + 100)
                 out[f"samples/{arm}@white-reverse"] = ddpm_sample(
                     model, (cfg.n_samples, cfg.t_p, cfg.d), nz, sch, generator=g, clip_sample=cfg.clip_sample,
-                    reverse_noise=WhiteNoise(cfg.t_p)).numpy()
+                    reverse_noise=make_noise("white", cfg)).numpy()
         return out
 
     return artifacts.cached("toy_diffusion", cfg, compute, refresh=refresh)

@@ -113,3 +113,18 @@ def test_cm_loss_weights_rough_errors_more():
     smooth, rough = smooth / smooth.norm(), rough / rough.norm()
     z = torch.zeros_like(smooth)
     assert cameron_martin_loss(rough, z, noise) > 100 * cameron_martin_loss(smooth, z, noise)
+
+
+def test_noise_law_builds_every_covariance_family_from_one_spec():
+    """`noise.noise_law` is the one factory: each family of `COVARIANCES` from a `NoiseSpec`, the same law as the
+    class built directly; an unknown family is refused by name."""
+    from bkediff_minimal.noise import COVARIANCES, ColoredNoise, NoiseSpec, WhiteNoise, noise_law
+
+    assert set(COVARIANCES) == {"white", "colored"}
+    w = noise_law(NoiseSpec("white", 7))
+    assert isinstance(w, WhiteNoise) and torch.equal(w.L, WhiteNoise(7).L)
+    c = noise_law(NoiseSpec("colored", 9, length_scale=0.2, variance=2.0, nu=2.5), torch.float64)
+    ref = ColoredNoise(9, length_scale=0.2, variance=2.0, nu=2.5, dtype=torch.float64)
+    assert torch.equal(c.L, ref.L) and c.L.dtype == torch.float64
+    with pytest.raises(ValueError, match="noise kind must be one of"):
+        noise_law(NoiseSpec("pink", 4))

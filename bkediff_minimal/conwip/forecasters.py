@@ -38,7 +38,7 @@ from ..experiments.artifacts import Checkpointer, cached, load_state_dict, save_
 from ..experiments.progress import progress
 from ..losses import cameron_martin_loss, mse_loss
 from ..nets import ConditionalUnet1D, LSTMForecaster
-from ..noise import ColoredNoise
+from ..noise import ColoredNoise, NoiseSpec, noise_law
 from ..training import adamw, cosine_lr, denoising_loss, draw_steps_and_noise, optimizer_step
 from .configs import ForecastConfig
 from .datasets import WindowSplits, simulate_splits
@@ -48,7 +48,7 @@ from .datasets import WindowSplits, simulate_splits
 def forecast_noise(cfg: ForecastConfig) -> ColoredNoise:
     """The forecaster's noise: Matérn-3/2 over the horizon grid t_i = i/(H-1), by default l = 0.25, sigma^2 = 2
     (docs/DESIGN.md, "Mathematical conventions")."""
-    return ColoredNoise(cfg.horizon, length_scale=cfg.length_scale, variance=cfg.variance)
+    return noise_law(NoiseSpec("colored", cfg.horizon, length_scale=cfg.length_scale, variance=cfg.variance))
 
 
 class WhiteOutput(torch.nn.Module):

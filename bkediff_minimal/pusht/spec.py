@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from ..noise import ColoredNoise, GaussianNoise, WhiteNoise
+from ..noise import COVARIANCES, GaussianNoise, NoiseSpec, noise_law
 from .kinds import ENCODERS, OBSERVATIONS
 
 OBS_DIM = 5  # [agent_x, agent_y, block_x, block_y, block_angle]
@@ -13,7 +13,7 @@ ACTION_DIM = 2  # commanded agent position
 ACTION_LOW, ACTION_HIGH = 0.0, 512.0  # the workspace (PushT's action space)
 OBS_LIMIT = 1.0e6  # |observation| beyond this (px; the arena is 512 wide) is refused: no PushT state is there
 
-NOISE_KINDS = ("white", "colored")
+NOISE_KINDS = tuple(COVARIANCES)  # the covariance families of `noise`
 SAMPLERS = ("ddpm", "ddim")
 PREDICTIONS = ("eta", "xi")  # what the network outputs: the (colored) noise itself, or its white draw
 
@@ -139,6 +139,4 @@ _DEFAULTS = {f.name: f.default for f in dataclasses.fields(PolicySpec)}
 
 def make_noise(spec: PolicySpec) -> GaussianNoise:
     """The forward (and reverse) noise of an arm: `WhiteNoise` or `ColoredNoise` over the prediction horizon."""
-    if spec.noise == "white":
-        return WhiteNoise(spec.pred_horizon)
-    return ColoredNoise(spec.pred_horizon, length_scale=spec.length_scale, variance=spec.variance, nu=spec.nu)
+    return noise_law(NoiseSpec(spec.noise, spec.pred_horizon, spec.length_scale, spec.variance, spec.nu))

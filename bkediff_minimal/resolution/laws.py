@@ -13,7 +13,7 @@ import torch
 
 from ..diffusion import GaussianMixtureDenoiser, NoiseSchedule
 from ..kernels import matern_gram, stable_cholesky, time_grid
-from ..noise import ColoredNoise, GaussianNoise, WhiteNoise
+from ..noise import GaussianNoise, NoiseSpec, noise_law
 
 NOISE_NU, NOISE_LENGTH_SCALE, NOISE_VARIANCE = 1.5, 0.3, 1.0  # the colored noise C of every colored arm
 
@@ -21,12 +21,7 @@ NOISE_NU, NOISE_LENGTH_SCALE, NOISE_VARIANCE = 1.5, 0.3, 1.0  # the colored nois
 @functools.lru_cache(maxsize=64)
 def make_noise(kind: str, t_p: int, dtype: torch.dtype = torch.float32) -> GaussianNoise:
     """The forward noise of an arm on the grid of size t_p: 'white' (C = I) or 'colored' (Matérn-3/2, l = 0.3)."""
-    if kind == "white":
-        return WhiteNoise(int(t_p), dtype=dtype)
-    if kind == "colored":
-        return ColoredNoise(int(t_p), length_scale=NOISE_LENGTH_SCALE, variance=NOISE_VARIANCE, nu=NOISE_NU,
-                            dtype=dtype)
-    raise ValueError(f"noise kind must be 'white' or 'colored', got {kind!r}")
+    return noise_law(NoiseSpec(kind, int(t_p), NOISE_LENGTH_SCALE, NOISE_VARIANCE, NOISE_NU), dtype)
 
 
 # ------------------------------------------------------------------------------------------------ data laws
