@@ -193,3 +193,22 @@ def test_an_unreadable_record_is_shown_as_such_and_the_report_exits_1(tmp_path):
     t4 = [ln for ln in r.stdout.splitlines() if ln.strip().startswith("T4 ")]
     assert t4 and report.UNREADABLE in t4[0], t4
     assert r.stderr.strip().splitlines()[-1].startswith("error: 1 claim record(s) unreadable")
+
+
+def test_a_vision_study_record_answers_beside_the_state_one(monkeypatch):
+    """A recorded study of image observations (config obs = 'image') fills the row's 'images' cell of a PushT claim
+    and never replaces the state study's answer."""
+    stat = lambda m, n=3: {"mean": m, "sd": 0.01, "se": 0.006, "se_over": "seeds", "n": n, "values": [m] * n}  # noqa
+    state = claims.decide("P1", cm=stat(0.4), mse=stat(0.9), protocol="300-step episodes, sampler ddim10-eta1",
+                          seeds="state seeds")
+    image = claims.decide("P1", cm=stat(0.7), mse=stat(0.6), protocol="300-step episodes, sampler ddim10-eta1",
+                          seeds="image seeds")
+    claims.record_decisions([state], experiment="pusht", profile="full", recorded=True, config={"plan": []})
+    claims.record_decisions([image], experiment="pusht_vision", profile="full", recorded=True,
+                            config={"obs": "image"})
+    row = _row("P1", "ci")
+    assert row["source"] == "results/pusht" and row["measured"] == state.measured
+    assert row["images"].startswith(image.status) and image.measured in row["images"]
+    assert "results/pusht_vision" in row["images"]
+    assert "| images |" in report.render_markdown("ci", [row]).splitlines()[0]
+    assert _row("T1", "ci")["images"] == ""  # only PushT rows have the column filled
