@@ -29,15 +29,14 @@ def _weights(path: Path) -> dict[str, np.ndarray]:
     return {f"w.{k}": v.detach().numpy() for k, v in model.items() if hasattr(v, "detach") and k != "spec_json"}
 
 
-def study_canary() -> dict:
-    """The recorded study's unit (`pusht.study.run_unit`) in its `ci` size for four arms (white/colored noise,
-    MSE/CM/mixed loss, the xi parameterization): training, both samplers' rollouts, residuals along them."""
-    from bkediff_minimal.pusht.study import PushTStudyConfig, run_unit
+def _study_units(cfg, arms, prefix: str) -> dict:
+    """`run_unit` of each arm (seed 0) in a temporary folder: its training history and weights, both samplers'
+    rollouts and the residuals, as canary stages."""
+    from bkediff_minimal.pusht.study import run_unit
 
-    cfg = PushTStudyConfig.for_profile("ci")
     stages: dict = {"train": {}, "evaluate": {}, "residual": {}}
-    with tempfile.TemporaryDirectory(prefix="canary_study_") as tmp:
-        for arm in CANARY_ARMS:
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        for arm in arms:
             work = Path(tmp) / arm
             run_unit(cfg, arm, 0, work)
             hist = json.loads((work / "train.json").read_text())["history"]
@@ -49,29 +48,23 @@ def study_canary() -> dict:
             with np.load(work / "diag.npz") as z:
                 stages["residual"].update({f"{arm}/{k}": z[k] for k in z.files})
     return stages
+
+
+def study_canary() -> dict:
+    """The recorded study's unit (`pusht.study.run_unit`) in its `ci` size for four arms (white/colored noise,
+    MSE/CM/mixed loss, the xi parameterization): training, both samplers' rollouts, residuals along them."""
+    from bkediff_minimal.pusht.study import PushTStudyConfig
+
+    return _study_units(PushTStudyConfig.for_profile("ci"), CANARY_ARMS, "canary_study_")
 
 
 def vision_canary() -> dict:
     """The vision study's unit (`pusht.study.run_unit` with image observations) in its `ci` size for the white-MSE
     and colored-CM arms: frames of the demonstrations, training, both samplers' rollouts from the camera, residuals
     along them (on replayed frames)."""
-    from bkediff_minimal.pusht.study import PushTStudyConfig, run_unit
+    from bkediff_minimal.pusht.study import PushTStudyConfig
 
-    cfg = PushTStudyConfig.for_profile("ci", obs="image")
-    stages: dict = {"train": {}, "evaluate": {}, "residual": {}}
-    with tempfile.TemporaryDirectory(prefix="canary_vision_") as tmp:
-        for arm in ("white-mse", "colored-cm"):
-            work = Path(tmp) / arm
-            run_unit(cfg, arm, 0, work)
-            hist = json.loads((work / "train.json").read_text())["history"]
-            stages["train"].update({f"{arm}/{k}": v for k, v in _history(hist).items()})
-            stages["train"].update({f"{arm}/{k}": v for k, v in _weights(work / "policy.pt").items()})
-            for s in cfg.samplers:
-                with np.load(work / f"eval_{s}.npz") as z:
-                    stages["evaluate"].update({f"{arm}/{s}/{k}": z[k] for k in z.files})
-            with np.load(work / "diag.npz") as z:
-                stages["residual"].update({f"{arm}/{k}": z[k] for k in z.files})
-    return stages
+    return _study_units(PushTStudyConfig.for_profile("ci", obs="image"), ("white-mse", "colored-cm"), "canary_vision_")
 
 
 def switch_canary() -> dict:
