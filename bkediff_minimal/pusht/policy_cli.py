@@ -216,6 +216,9 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed-start", type=int, default=None, help="first seed (default: the evaluation seeds 100000)")
     p.add_argument("--sampler", choices=("ddpm", "ddim"), default=None, help="default: the policy's (ddpm)")
     p.add_argument("--inference-steps", type=int, default=None, help="reverse steps (DDIM; default the policy's)")
+    p.add_argument("--ddim-eta", type=float, default=None,
+                   help="DDIM's stochasticity in [0, 1] (0: deterministic; 1: DDPM's variance on the strided steps, "
+                        "the studies' headline sampler ddim10-eta1); default the policy's")
     p.add_argument("--env", default="project", choices=("project", "gym-pusht"),
                    help="where the episodes run: the project's environment (default) or gym-pusht's own "
                         "gym_pusht/PushT-v0 (pixels for image policies, state for state policies)")
@@ -236,6 +239,8 @@ def _eval_run(args: argparse.Namespace) -> int:
     if args.inference_steps is not None:
         check_int("--inference-steps", args.inference_steps, 1, spec.num_train_timesteps)
     check_int("--batch", args.batch, 1, 10_000)
+    if args.ddim_eta is not None:
+        check_number("--ddim-eta", args.ddim_eta, 0.0, 1.0)
     if spec.meta.get("partial"):
         p = spec.meta["partial"]
         print(f"warning: {args.policy} is a partly trained policy (step {p.get('step')} of {p.get('steps')})",
@@ -244,14 +249,16 @@ def _eval_run(args: argparse.Namespace) -> int:
     from .evaluate import EVAL_SEED_START, PushTEvalConfig, evaluate
     from .policy import policy_factory
 
-    factory = policy_factory(args.policy, sampler=args.sampler, num_inference_steps=args.inference_steps)
+    factory = policy_factory(args.policy, sampler=args.sampler, num_inference_steps=args.inference_steps,
+                             ddim_eta=args.ddim_eta)
     cfg = PushTEvalConfig(n_episodes=n, max_steps=steps, n_workers=workers,
                           seed_start=EVAL_SEED_START if seed is None else seed, batch_size=args.batch,
                           env=args.env, seed_convention=args.seed_convention)
     res = evaluate(factory, cfg, desc="pusht-policy-eval")
     keys = ("mean_score", "success_rate", "n_episodes", "wall_s", "episodes_per_minute")
     summary = {k: res[k] for k in keys}
-    summary.update(env=args.env, seed_convention=args.seed_convention, batch=args.batch, observation=spec.obs)
+    summary.update(env=args.env, seed_convention=args.seed_convention, batch=args.batch, observation=spec.obs,
+                   sampler=args.sampler or spec.sampler, inference_steps=args.inference_steps, ddim_eta=args.ddim_eta)
     summary["max_reward"] = [round(float(x), 4) for x in res["max_reward"]]
     print(json.dumps(summary, indent=1))
     if out is not None:
