@@ -41,13 +41,30 @@ def _study_units(cfg, arms, prefix: str) -> dict:
             run_unit(cfg, arm, 0, work)
             hist = json.loads((work / "train.json").read_text())["history"]
             stages["train"].update({f"{arm}/{k}": v for k, v in _history(hist).items()})
-            stages["train"].update({f"{arm}/{k}": v for k, v in _weights(work / "policy.pt").items()})
+            weights = _weights(work / "policy.pt")
+            if cfg.obs == "image":  # the encoder as a function (see `_encoder_features`), not its raw weights
+                weights = {k: v for k, v in weights.items() if not k.startswith("w.model.encoder.")}
+                weights["encoder_features"] = _encoder_features(work / "policy.pt")
+            stages["train"].update({f"{arm}/{k}": v for k, v in weights.items()})
             for s in cfg.samplers:
                 with np.load(work / f"eval_{s}.npz") as z:
                     stages["evaluate"].update({f"{arm}/{s}/{k}": z[k] for k in z.files})
             with np.load(work / "diag.npz") as z:
                 stages["residual"].update({f"{arm}/{k}": z[k] for k in z.files})
     return stages
+
+
+def _encoder_features(path: Path) -> np.ndarray:
+    """An image policy's encoder on fixed frames: its output, which is what the canary compares. Its raw weights
+    are not: a spatial softmax ignores a constant added to its maps, so the GroupNorm shifts before it get round-off
+    gradients that Adam's normalized step turns into lr-sized moves, which differ between kernels that round
+    differently while the function stays the same (the measured tolerance would be meaningless)."""
+    from bkediff_minimal.pusht.policy import DiffusionPolicy
+
+    policy = DiffusionPolicy.load(path)
+    frames = torch.rand(4, policy.spec.obs_horizon, 3, 96, 96, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        return policy.model.encode(frames, torch.zeros(4, policy.spec.obs_horizon, 2)).numpy()
 
 
 def study_canary() -> dict:
