@@ -17,6 +17,7 @@ Prints a table per part; the medians are over ``--steps`` timed steps after two 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import subprocess
@@ -63,6 +64,7 @@ def _step_time(policy, batch: int, steps: int, channels_last: bool = True, bf16:
 
 def training(threads: int, steps: int) -> list[dict]:
     from bkediff_minimal.experiments.flops import matmul_peak_gflops
+    from bkediff_minimal.experiments.machine import machine_description
     from bkediff_minimal.pusht.policy import DiffusionPolicy
     from bkediff_minimal.pusht.study import training_flops_per_sample
     from bkediff_minimal.pusht.train import PolicyTrainConfig
@@ -70,21 +72,16 @@ def training(threads: int, steps: int) -> list[dict]:
     torch.set_num_threads(threads)
     peak = matmul_peak_gflops()
     rows = []
+    image = PolicyTrainConfig.for_profile("full", obs="image").policy_spec()
     cases = [("state (full U-Net)", PolicyTrainConfig.for_profile("full").policy_spec(), {}),
-             ("state (image profile's U-Net)", PolicyTrainConfig.for_profile("full", obs="image").policy_spec(), "s"),
-             ("small CNN", PolicyTrainConfig.for_profile("full", obs="image").policy_spec(), {}),
-             ("small CNN, default layout", PolicyTrainConfig.for_profile("full", obs="image").policy_spec(),
-              {"channels_last": False}),
-             ("ResNet-18", PolicyTrainConfig.for_profile("full", obs="image", encoder="resnet18").policy_spec(), {})]
-    bf16 = bool(getattr(torch.backends.cpu, "get_cpu_capability", lambda: "")().startswith("AVX512")) and \
-        torch.cpu._is_avx512_bf16_supported()
+             ("state (image profile's U-Net)", dataclasses.replace(image, obs="state"), {}),
+             ("small CNN", image, {}),
+             ("small CNN, default layout", image, {"channels_last": False}),
+             ("ResNet-18", dataclasses.replace(image, encoder="resnet18"), {})]
+    bf16 = "avx512_bf16" in machine_description()["cpu_flags"]  # bf16 instructions, else autocast only emulates
     if bf16:
-        cases.append(("small CNN, bf16 autocast", cases[2][1], {"bf16": True}))
+        cases.append(("small CNN, bf16 autocast", image, {"bf16": True}))
     for name, spec, kw in cases:
-        import dataclasses
-
-        if kw == "s":  # the image profile's U-Net reading the state
-            spec, kw = dataclasses.replace(spec, obs="state"), {}
         torch.manual_seed(0)
         policy = DiffusionPolicy(spec).train()
         dt = _step_time(policy, 64, steps, **kw)

@@ -132,7 +132,10 @@ CLI_CASES = [
     ("eval-episodes-not-int", PE + " --policy {f:policy} --episodes 2.5", E, 2, "--episodes", ("{tmp}/s.json",)),
     ("eval-env-bogus", PE + " --policy {f:policy} --env gym", E, 2, "--env", ("{tmp}/s.json",)),
     ("eval-batch-0", PE + " --policy {f:policy} --batch 0", E, 2, "--batch", ("{tmp}/s.json",)),
-    ("eval-ddim-eta-2", PE + " --policy {f:policy} --ddim-eta 2", E, 2, "--ddim-eta", ("{tmp}/s.json",)),
+    ("eval-ddim-eta-2", PE + " --policy {f:policy} --sampler ddim --ddim-eta 2", E, 2, "--ddim-eta",
+     ("{tmp}/s.json",)),
+    ("eval-ddim-eta-with-ddpm", PE + " --policy {f:policy} --sampler ddpm --ddim-eta 1", E, 2, "--ddim-eta",
+     ("{tmp}/s.json",)),
     # pusht-evaluate (expert / random)
     ("evaluate-episodes-0", "pusht-evaluate --episodes 0", E, 2, "--episodes", ()),
     ("evaluate-seed-negative", "pusht-evaluate --seed-start -3", E, 2, "--seed-start", ()),

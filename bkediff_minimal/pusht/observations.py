@@ -24,14 +24,15 @@ __all__ = ["ENCODERS", "ENV_OBS_TYPE", "OBSERVATIONS", "FrameHistory", "WindowFr
            "cat_observations", "make_encoder"]
 
 
+ENCODER_CLASSES = {"small-cnn": SmallCNNEncoder, "resnet18": ResNet18Encoder}  # the classes of `kinds.ENCODERS`
+assert tuple(ENCODER_CLASSES) == ENCODERS, "kinds.ENCODERS names exactly the encoders built here"
+
+
 def make_encoder(name: str, feature_dim: int = 64) -> nn.Module:
-    """The image encoder called `name` (one of `kinds.ENCODERS`): `nets.vision.SmallCNNEncoder` or
-    `nets.vision.ResNet18Encoder`."""
-    if name == "small-cnn":
-        return SmallCNNEncoder(feature_dim)
-    if name == "resnet18":
-        return ResNet18Encoder(feature_dim)
-    raise ValueError(f"encoder={name!r}; expected one of {ENCODERS}")
+    """The image encoder called `name` (one of `kinds.ENCODERS`), with `feature_dim` features per frame."""
+    if name not in ENCODER_CLASSES:
+        raise ValueError(f"encoder={name!r}; expected one of {ENCODERS}")
+    return ENCODER_CLASSES[name](feature_dim)
 
 
 @dataclass

@@ -241,6 +241,9 @@ def _eval_run(args: argparse.Namespace) -> int:
     check_int("--batch", args.batch, 1, 10_000)
     if args.ddim_eta is not None:
         check_number("--ddim-eta", args.ddim_eta, 0.0, 1.0)
+        if (args.sampler or spec.sampler) != "ddim":
+            raise UserError("--ddim-eta applies to the DDIM sampler", "--ddim-eta", args.ddim_eta,
+                            "--sampler ddim beside it (or a policy whose sampler is ddim)")
     if spec.meta.get("partial"):
         p = spec.meta["partial"]
         print(f"warning: {args.policy} is a partly trained policy (step {p.get('step')} of {p.get('steps')})",
