@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import sys
 
 from .errors import UserError, check_choice, one_line
@@ -23,18 +22,99 @@ FIELD_OPTIONS = {"n_episodes": "episodes", "n_workers": "workers", "num_inferenc
 
 
 class ArgumentParser(argparse.ArgumentParser):
-    """argparse with usage errors as one line in the package's format (exit 2)."""
+    """argparse whose refusals are one line in the package's format, ``error: <what> (<option> = <value>; expected
+    <range>)``, exit 2.
+
+    The messages come from argparse's hooks, not from rewriting its text: every ``type=`` and ``choices=`` of
+    `add_argument` becomes a converter (`Converter`) that raises `argparse.ArgumentTypeError` with the value and
+    the accepted range; the parser runs with ``exit_on_error=False`` so that argparse's `ArgumentError` (with the
+    option's name) reaches `parse_known_args` here; required options and unknown arguments are checked here from
+    the actions `add_argument` returned.
+    """
+
+    def __init__(self, *args, **kwargs):
+        self.options: list[argparse.Action] = []  # the options declared on this parser (-h too), in order
+        self.required_options: list[argparse.Action] = []
+        kwargs["exit_on_error"] = False
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args, **kwargs):
+        choices = kwargs.pop("choices", None)
+        if choices is not None or kwargs.get("type") in (int, float):  # the values argparse would refuse itself
+            kwargs["type"] = Converter(kwargs.get("type"), choices)
+            if choices is not None and "metavar" not in kwargs:
+                kwargs["metavar"] = "{" + ",".join(map(str, choices)) + "}"
+        required = kwargs.pop("required", False)  # checked in parse_known_args, in the same one-line form
+        if required:
+            kwargs["help"] = (kwargs.get("help") or "") + " (required)"
+        action = super().add_argument(*args, **kwargs)
+        if action.option_strings:
+            self.options.append(action)
+            if required:
+                self.required_options.append(action)
+        return action
+
+    def parse_known_args(self, args=None, namespace=None):
+        try:
+            ns, extras = super().parse_known_args(args, namespace)
+        except argparse.ArgumentError as err:
+            self.exit(2, f"error: {_argument_error(err)}\n")
+        for action in self.required_options:
+            if getattr(ns, action.dest, None) is None:
+                self.exit(2, f"error: missing option ({option_name(action)}; expected "
+                             f"{option_name(action)} {action.metavar or action.dest.upper()})\n")
+        return ns, extras
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            self.exit(2, f"error: unknown argument (argument = {extras[0]!r}; expected an option that "
+                         f"'{self.prog} --help' lists)\n")
+        return ns
 
     def error(self, message: str):
-        m = re.match(r"argument (\S+?)(?:/\S+)?: invalid (\w+) value: '(.*)'$", message)
-        if m:
-            kind = {"int": "an integer", "float": "a number"}.get(m.group(2), f"a valid {m.group(2)} value")
-            msg = f"invalid value ({m.group(1)} = {m.group(3)!r}; expected {kind})"
-        elif (m := re.match(r"argument (\S+?)(?:/\S+)?: invalid choice: '(.*)' \(choose from (.*)\)$", message)):
-            msg = f"invalid choice ({m.group(1)} = {m.group(2)!r}; expected one of {m.group(3)})"
-        else:
-            msg = f"{message} (see {self.prog} --help)"
-        self.exit(2, f"error: {msg}\n")
+        # what still reaches argparse's own error (a subcommand missing): one line that points to --help
+        self.exit(2, f"error: {message} (see {self.prog} --help)\n")
+
+
+# where a converter's message takes the option's name: a converter does not know which option it converts
+NAME_SLOT = "(= "
+
+
+class Converter:
+    """An argument's ``type=``: the conversion (int, float, str) and the choices, refusing with the accepted range."""
+
+    EXPECTED = {int: "an integer", float: "a number"}
+
+    def __init__(self, kind, choices=None):
+        self.kind = kind if kind is not None else str
+        self.choices = tuple(choices) if choices is not None else None
+        self.__name__ = getattr(self.kind, "__name__", "value")  # argparse names the type in its messages
+
+    def __call__(self, text: str):
+        try:
+            value = self.kind(text)
+        except (TypeError, ValueError) as e:
+            expected = self.EXPECTED.get(self.kind) or one_line(e)
+            raise argparse.ArgumentTypeError(f"invalid value {NAME_SLOT}{text!r}; expected {expected})") from None
+        if self.choices is not None and value not in self.choices:
+            raise argparse.ArgumentTypeError(
+                f"invalid choice {NAME_SLOT}{text!r}; expected one of {', '.join(map(repr, self.choices))})")
+        return value
+
+
+def option_name(action: argparse.Action) -> str:
+    """The option a user types: the longest of its spellings (``--n-demos``, not ``-n``)."""
+    return max(action.option_strings, key=len) if action.option_strings else action.dest
+
+
+def _argument_error(err: argparse.ArgumentError) -> str:
+    """One line from argparse's error: the converters' messages carry ``(= value; expected ...)`` and get the
+    option's name put in front of ``=``; argparse's own (a value missing) get the same shape."""
+    name = max((err.argument_name or "argument").split("/"), key=len)
+    if NAME_SLOT in err.message:
+        return err.message.replace(NAME_SLOT, f"({name} = ", 1)
+    return f"{err.message} ({name} = nothing; expected a value after {name}, see --help)"
 
 
 def _report_args(p: argparse.ArgumentParser) -> None:
@@ -119,13 +199,9 @@ def _check_environment() -> None:
         raise UserError("unknown profile", "BKEDIFF_PROFILE", name, "one of " + ", ".join(PROFILE_CHOICES))
 
 
-def _option_names(parser: argparse.ArgumentParser) -> dict[str, str]:
+def _option_names(parser: ArgumentParser) -> dict[str, str]:
     """dest -> the option a user types (``n_demos`` -> ``--n-demos``)."""
-    out = {}
-    for a in parser._actions:
-        if a.option_strings:
-            out[a.dest] = max(a.option_strings, key=len)
-    return out
+    return {a.dest: option_name(a) for a in parser.options}
 
 
 def _name_the_option(e: UserError, parser: argparse.ArgumentParser | None) -> None:
@@ -150,6 +226,12 @@ def main(argv: list[str] | None = None) -> int:
     for name, (help_, add_args, _) in COMMANDS.items():
         subparsers[name] = sp = sub.add_parser(name, help=help_)
         add_args(sp)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command not in COMMANDS and not {"-h", "--help"} & set(argv):  # before argparse: its own text names no range
+        e = UserError("unknown command" if command else "no command", "command", command or "",
+                      "one of " + ", ".join(COMMANDS))
+        print(f"error: {one_line(e)}", file=sys.stderr, flush=True)
+        return 2
     args = parser.parse_args(argv)
     try:
         _check_environment()

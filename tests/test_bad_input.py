@@ -242,6 +242,12 @@ CLI_CASES = [
     ("canary-measure-bogus", "canary --measure-tolerances bogus", E, 2, "--measure-tolerances", ()),
     ("canary-measure-with-record", "canary --measure-tolerances --record pusht", E, 2, "--measure-tolerances", ()),
     ("command-unknown", "no-such-command", E, 2, "no-such-command", ()),
+    # argparse's own refusals, through its hooks (cli.ArgumentParser): an unknown option, a value missing, a
+    # required option missing, a list with one bad item
+    ("eval-option-unknown", PE + " --policy {f:policy} --bogus 3", E, 2, "--bogus", ("{tmp}/s.json",)),
+    ("eval-policy-no-value", PE + " --policy", E, 2, "--policy", ("{tmp}/s.json",)),
+    ("eval-policy-not-given", PE, E, 2, "--policy", ("{tmp}/s.json",)),
+    ("hj-horizon-one-bad", "hj-envelope --horizon 1 x", E, 2, "--horizon", ()),
     # crafted weights, device typos, unusable demonstrations, options checked before the study starts
     ("eval-policy-text-file", PE + " --policy {f:text_pt}", E, 2, "--policy", ("{tmp}/s.json",)),
     ("eval-policy-spec-a-string", PE + " --policy {f:strspec}", E, 2, "--policy", ("{tmp}/s.json",)),
@@ -334,6 +340,26 @@ def test_messages_follow_the_format(table):
         if case[0] == "command-unknown":
             continue
         assert fmt.match(line), f"{case[0]}: {line}"
+
+
+def test_usage_errors_come_from_argparse_hooks_not_from_its_text():
+    """The parser converts and range-checks through ``type=`` (`cli.Converter`) and reads argparse's structured
+    `ArgumentError`; it parses no argparse message and touches no private attribute."""
+    import argparse
+    import ast
+
+    from bkediff_minimal import cli
+
+    tree = ast.parse(Path(cli.__file__).read_text())
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    private = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute) and n.attr.startswith("_")
+               and not n.attr.startswith("__")}
+    assert "re" not in imported and not private, (imported, private)
+    conv = cli.Converter(int, (1, 2))
+    assert conv("2") == 2
+    for text, expected in (("x", "expected an integer"), ("3", "expected one of 1, 2")):
+        with pytest.raises(argparse.ArgumentTypeError, match=expected):
+            conv(text)
 
 
 def test_debug_flag_and_variable_show_the_traceback(table):
