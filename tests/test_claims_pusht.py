@@ -195,6 +195,7 @@ def test_p13(cm, mixed, status, words):
 ])
 def test_p15(params, lr, image, seeds, t_p, status):
     d = claims.decide("P15", params=params, paper_profile_params=8_036_314, lr=lr, paper_profile_lr=1e-4, t_p=t_p,
-                      seeds_finished={**seeds, "colored-cm-xi": 1}, image_features=image)
+                      seeds_finished={**seeds, "colored-cm-xi": 1}, image_features=image,
+                      headline_arms=("white-mse", "colored-cm"))
     assert d.status == status
     assert "colored-cm-xi 1" in d.measured

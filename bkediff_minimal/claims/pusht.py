@@ -412,10 +412,10 @@ def p13(*, mse: dict, cm: dict, mixed: dict, seeds: str = "") -> Decision:
 @rule("P15")
 def p15(*, params: int, paper_profile_params: int, lr: float, paper_profile_lr: float, t_p: int,
         seeds_finished: dict, image_features: bool = False, encoder: str = "", observation: str = "",
-        headline_arms=("white-mse", "colored-cm")) -> Decision:
+        headline_arms: tuple) -> Decision:
     """The setup, item by item, for the run the headline numbers come from (a recorded study): horizon,
     ~8M-parameter ConditionalUnet1D, image observations, ResNet-18 image features, AdamW lr 1e-4, 5 seeds
-    (counted over finished units of the headline arms). `observation` ('state' or 'image'; default from
+    (counted over finished units of the `headline_arms`, the paper's comparison: `pusht.arms.HEADLINE`). `observation` ('state' or 'image'; default from
     `image_features`) and `encoder` (the image encoder, '' for a state policy) say what the policies read. Reproduced
     if every item matches; partly if the horizon matches (the method's grid) but others do not; not reproduced if the
     horizon differs."""

@@ -34,6 +34,7 @@ from ..experiments.machine import describe, same_arithmetic
 from ..experiments.recorded import read_provenance, status, write_provenance
 from ..kernels import matern_gram, time_grid
 from ..paths import repo_root, results_root
+from .arms import COLORED_CM, COLORED_MSE
 from .evaluate import PushTEvalConfig, evaluate
 from .policy import DiffusionPolicy, load_policy, policy_factory
 from .study import parse_sampler
@@ -68,8 +69,8 @@ def error_by_step(policy: DiffusionPolicy, cfg: PolicyTrainConfig, steps: Sequen
     and the policy predicts eta_hat. Returned (arrays of shape (n_steps,) unless noted):
 
     - 'steps': the steps (default: the 10-step DDIM sampler's, 90, 80, ..., 0);
-    - 'noise_mse': E |eta_hat - eta|^2 per entry;
-    - 'x0_mse': E |x0_hat - x0|^2 per entry, x0_hat clipped to [-clip_sample, clip_sample] as the sampler does;
+    - 'noise_mse': ``E |eta_hat - eta|^2`` per entry;
+    - 'x0_mse': ``E |x0_hat - x0|^2`` per entry, x0_hat clipped to [-clip_sample, clip_sample] as the sampler does;
     - 'x0_mode_mse' (n_steps, t_p): E <u_k, x0_hat - x0>^2 per eigenmode u_k of K (largest lambda first; mean
       over windows and the 2 action channels), and 'x0_top3' / 'x0_rest': its mean over the top 3 / other modes;
     - 'lam': the eigenvalues of K (the config's length scale; the same basis for white-noise policies).
@@ -181,8 +182,8 @@ class SwitchStudyConfig(ExperimentConfig):
     and its pure arms are always scored by the same evaluator.
     """
 
-    arm_a: str = "colored-cm"
-    arm_b: str = "colored-mse"
+    arm_a: str = COLORED_CM.name
+    arm_b: str = COLORED_MSE.name
     switch_steps: tuple = (20, 10)
     n_episodes: int = 50
     max_steps: int = 300
@@ -300,7 +301,7 @@ def agreement_with_recorded(live: dict, recorded: dict, level: float = 0.95) -> 
     so episodes are not compared; the means are, as the claim is made: the paired difference of each matched
     sampler (same seeds) must lie within its confidence interval at family-wise `level` over all matches
     (Bonferroni: z = Phi^-1(1 - (1 - level) / (2 m)) for m matches). Returns 'agree', 'same_machine', 'n_matched',
-    'largest_episode_difference', 'largest_z' (|mean| / s.e.; 0 where both are 0), 'z_limit' and a one-line
+    'largest_episode_difference', 'largest_z' (``|mean| / s.e.``; 0 where both are 0), 'z_limit' and a one-line
     'detail'."""
     from scipy.stats import norm
 

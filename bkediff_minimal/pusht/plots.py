@@ -9,13 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-ARM_COLORS = {"white-mse": "#1f77b4", "colored-mse": "#2ca02c", "colored-cm": "#d62728", "colored-cm-xi": "#9467bd",
-              "colored-mixed0.15": "#8c564b", "colored-mixed0.25": "#e377c2", "colored-mixed0.5": "#ff7f0e",
-              "colored-mixed0.75": "#bcbd22", "colored-mixed0.85": "#17becf"}
-
-
-def _color(arm: str) -> str:
-    return ARM_COLORS.get(arm, "#7f7f7f")
+from .arms import BASELINE, colour as _color
 
 
 def _arms(study: dict) -> list[str]:
@@ -201,8 +195,8 @@ def score_vs_compute(runs: list[dict], ax=None, random_score: float | None = Non
     for r in runs:
         if r.get("score") is None:
             continue
-        arm = r.get("arm", "white-mse")
-        ax.plot(r["train_tflop"], r["score"], "o" if arm == "white-mse" else "s", color=_color(arm), ms=6)
+        arm = r.get("arm", BASELINE)
+        ax.plot(r["train_tflop"], r["score"], "o" if arm == BASELINE else "s", color=_color(arm), ms=6)
         ax.annotate(r["name"], (r["train_tflop"], r["score"]), fontsize=6, xytext=(3, 3), textcoords="offset points")
     if random_score is not None:
         ax.axhline(random_score, color="gray", ls="--", lw=1, label="random policy")
@@ -423,7 +417,7 @@ def start_state_laws(starts: dict):
     return fig
 
 
-def protocol_score_vs_alpha(rows: list[dict], conventions, reference: str = "white-mse", ax=None):
+def protocol_score_vs_alpha(rows: list[dict], conventions, reference: str = BASELINE, ax=None):
     """The protocol's score of the colored-noise family against the weight alpha of the CM loss (colored-MSE at 0,
     the mixed arms, colored-CM at 1): `protocol.arm_table` rows, each arm pooled over its scored seeds with its
     two-level 95% interval, one line per seed convention; the `reference` arm's pooled interval as a band."""

@@ -21,6 +21,7 @@ import shutil
 from pathlib import Path
 
 from ..errors import IncompleteRun, InputFileError, UserError, check_int, check_number, check_output_path
+from .arms import BASELINE, parse_arm
 from .cli_checks import PROFILES, check_eval_args, check_policy_file
 from .kinds import ENCODERS, OBSERVATIONS
 
@@ -29,7 +30,7 @@ SEED_MAX = 2**31 - 1
 
 
 def _train_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--arm", default="white-mse",
+    p.add_argument("--arm", default=BASELINE,
                    help="<noise>-<loss>[-xi]: white-mse, colored-mse, colored-cm, colored-mixed0.25, ...; "
                         "'-xi' (e.g. colored-cm-xi): the network predicts white xi, eta_hat = L xi_hat "
                         "(default white-mse)")
@@ -64,8 +65,6 @@ def _train_args(p: argparse.ArgumentParser) -> None:
 
 
 def _check_arm(arm: str, alpha: float) -> None:
-    from .train import parse_arm
-
     try:
         parse_arm(arm, alpha)
     except ValueError:

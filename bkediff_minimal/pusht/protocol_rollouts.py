@@ -20,13 +20,13 @@ import numpy as np
 
 from ..experiments.artifacts import cached
 from ..experiments.config import ExperimentConfig
+from .arms import HEADLINE, SHIPPED_ARMS
 from .env import SEED_CONVENTIONS
 from .evaluate import EVAL_SEED_START, PushTEvalConfig, evaluate
 from .policy import policy_factory
 from .study_plan import parse_sampler, parse_unit
 
-EXPERIMENT = "pusht_protocol"
-SHIPPED_ARMS = ("white-mse", "colored-mse", "colored-cm-xi", "colored-cm")
+EXPERIMENT = "pusht_protocol"  #: the recorded experiment (results folder) of the protocol study
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,7 @@ class ProtocolConfig(ExperimentConfig):
     seed_start: int = EVAL_SEED_START
     n_workers: int = 2
     batch_size: int = 50
-    SIZES: ClassVar[dict] = {"ci": dict(arms=("white-mse", "colored-cm"), n_episodes=4, max_steps=24, n_workers=1,
+    SIZES: ClassVar[dict] = {"ci": dict(arms=HEADLINE, n_episodes=4, max_steps=24, n_workers=1,
                                         batch_size=4),
                              "book": {}, "full": dict(units=("all",)), "paper": dict(n_episodes=500, units=("all",))}
 

@@ -40,10 +40,10 @@ import numpy as np
 from ..experiments.artifacts import atomic_write_text, read_json_file, source_hash
 from ..experiments.flops import count_flops, matmul_peak_gflops
 from ..experiments.jobs import is_claimed, run_claimed
+from .arms import MIXED_ALPHAS
 from .study_plan import (
     EXPERIMENT,
     FULL_PLAN,
-    MIXED_ALPHAS,
     PAPER_PLAN,
     PushTStudyConfig,
     parse_sampler,

@@ -9,6 +9,7 @@ import numpy as np
 from ..claims import decide
 from ..claims.pusht import P12_HIGH, P12_LOW
 from ..claims.stats import binomial_se, stat
+from .arms import HEADLINE
 from .protocol import arm_seeds, pooled_difference, recorded_protocol
 from .study_stats import ALPHA_ARMS, CM_ARM, CM_XI_ARM, MSE_ARM, ZERO_ALPHA_ARM, arm_metric, arm_units, failure_auroc
 
@@ -171,4 +172,4 @@ def _p15_image(study: dict):
     arms = list(dict.fromkeys(u["arm"] for u in study["units"]))
     return decide("P15", params=count(cfg.policy_spec()), paper_profile_params=count(paper.policy_spec()), lr=cfg.lr,
                   paper_profile_lr=paper.lr, t_p=cfg.pred_horizon, observation="image", encoder=cfg.encoder,
-                  seeds_finished={a: len(arm_units(study, a)) for a in arms})
+                  seeds_finished={a: len(arm_units(study, a)) for a in arms}, headline_arms=HEADLINE)

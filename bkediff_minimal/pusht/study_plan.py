@@ -12,25 +12,35 @@ from typing import TYPE_CHECKING, ClassVar
 
 from ..experiments.config import ExperimentConfig
 from ..paths import artifact_root
+from .arms import (
+    ARMS,
+    COLORED_CM,
+    COLORED_CM_XI,
+    COLORED_MSE,
+    HEADLINE,
+    MIXED,
+    WHITE_MSE,
+    parse_arm,
+    units,
+)
 
 if TYPE_CHECKING:
     from .train import PolicyTrainConfig
 
 EXPERIMENT = "pusht"
-MIXED_ALPHAS = (0.15, 0.25, 0.5, 0.75, 0.85)
 # Priority order: the comparisons the claims need first, so an interrupted study has the most informative units.
-FULL_PLAN = (
-    "white-mse:0", "colored-cm:0", "colored-cm-xi:0", "colored-mse:0", "colored-mixed0.5:0",
-    "white-mse:1", "colored-cm:1", "colored-mixed0.15:0", "colored-mixed0.25:0", "colored-mixed0.75:0",
-    "colored-mixed0.85:0", "white-mse:2", "colored-cm:2", "colored-cm-xi:1", "colored-cm-xi:2",
+FULL_PLAN = units(
+    (WHITE_MSE, 0), (COLORED_CM, 0), (COLORED_CM_XI, 0), (COLORED_MSE, 0), (MIXED[0.5], 0),
+    (WHITE_MSE, 1), (COLORED_CM, 1), (MIXED[0.15], 0), (MIXED[0.25], 0), (MIXED[0.75], 0),
+    (MIXED[0.85], 0), (WHITE_MSE, 2), (COLORED_CM, 2), (COLORED_CM_XI, 1), (COLORED_CM_XI, 2),
 )
-PAPER_PLAN = tuple(f"{a}:{s}" for s in range(5) for a in
-                   ("white-mse", "colored-cm", "colored-cm-xi", "colored-mse",
-                    *(f"colored-mixed{a}" for a in MIXED_ALPHAS)))
+PAPER_PLAN = units(*((a, s) for s in range(5)  # every arm, the paper's five seeds
+                     for a in (WHITE_MSE, COLORED_CM, COLORED_CM_XI, COLORED_MSE, *MIXED.values())))
 # The vision study (image observations, the paper's setting): the arms the claims compare, three seeds for the
 # headline pair, at a size two cores finish (PolicyTrainConfig.IMAGE_SIZES['full']).
-VISION_PLAN = ("white-mse:0", "colored-cm:0", "colored-cm-xi:0", "colored-mse:0", "colored-mixed0.5:0",
-               "white-mse:1", "colored-cm:1", "white-mse:2", "colored-cm:2")
+VISION_PLAN = units((WHITE_MSE, 0), (COLORED_CM, 0), (COLORED_CM_XI, 0), (COLORED_MSE, 0), (MIXED[0.5], 0),
+                    (WHITE_MSE, 1), (COLORED_CM, 1), (WHITE_MSE, 2), (COLORED_CM, 2))
+HEADLINE_PLAN = units(*((ARMS[a], 0) for a in HEADLINE))  # the ci and book studies: the paper's pair, one seed
 EXPERIMENTS = {"state": EXPERIMENT, "image": "pusht_vision"}  # the recorded study of each observation kind
 SAMPLER_RE = re.compile(r"^(ddpm|ddim)(\d+)(?:-eta([0-9.]+))?$")
 
@@ -51,8 +61,6 @@ def parse_sampler(name: str) -> dict:
 
 def parse_unit(unit: str) -> tuple[str, int]:
     """``'colored-cm:1'`` -> ('colored-cm', 1)."""
-    from .train import parse_arm  # torch: imported when a unit trains, not with the plan
-
     arm, _, seed = str(unit).partition(":")
     if not seed.isdigit():
         raise ValueError(f"unit={unit!r} is not '<arm>:<seed>' (e.g. 'colored-cm:0')")
@@ -82,10 +90,10 @@ class PushTStudyConfig(ExperimentConfig):
     eval_batch_size: int = 1  # episodes stepped in lockstep, and their residuals batched (1: one by one, as recorded)
     obs: str = "state"  # what the policies observe ('state' or 'image': the vision study, IMAGE_SIZES)
     SIZES: ClassVar[dict] = {
-        "ci": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="ci", n_episodes=2, max_steps=24,
+        "ci": dict(plan=HEADLINE_PLAN, train_profile="ci", n_episodes=2, max_steps=24,
                    score_steps=16, samplers=("ddim3-eta1", "ddim3"), residual_steps=(10,), residual_probes=1),
         # two Hutchinson probes, not four: 41% less diagnostic time (docs/DESIGN.md, "PushT")
-        "book": dict(plan=("white-mse:0", "colored-cm:0"), train_profile="book", eval_batch_size=50,
+        "book": dict(plan=HEADLINE_PLAN, train_profile="book", eval_batch_size=50,
                      residual_probes=2),
         "full": {},
         "paper": dict(plan=PAPER_PLAN, train_profile="paper", samplers=("ddpm100", "ddim10")),
@@ -110,7 +118,7 @@ class PushTStudyConfig(ExperimentConfig):
 
     @property
     def experiment(self) -> str:
-        """The recorded experiment of this study: 'pusht' (state observations) or 'pusht_vision' (images)."""
+        """The recorded experiment of this study, 'pusht' (state observations) or 'pusht_vision' (images)."""
         return EXPERIMENTS[self.obs]
 
     def __post_init__(self):

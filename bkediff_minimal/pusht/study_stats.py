@@ -15,13 +15,12 @@ from typing import Iterable
 import numpy as np
 
 from ..claims.stats import auroc_se, diff
+from .arms import ALPHA_ARMS, COLORED_CM, COLORED_CM_XI, COLORED_MSE, WHITE_MSE
 from .diagnostics import auroc
 from .jerk import action_jerk
 from .study import PushTStudyConfig, load_unit, parse_unit, unit_name
 
-MSE_ARM, CM_ARM, CM_XI_ARM, ZERO_ALPHA_ARM = "white-mse", "colored-cm", "colored-cm-xi", "colored-mse"
-ALPHA_ARMS = {0.0: "colored-mse", 0.15: "colored-mixed0.15", 0.25: "colored-mixed0.25", 0.5: "colored-mixed0.5",
-              0.75: "colored-mixed0.75", 0.85: "colored-mixed0.85", 1.0: "colored-cm"}
+MSE_ARM, CM_ARM, CM_XI_ARM, ZERO_ALPHA_ARM = WHITE_MSE.name, COLORED_CM.name, COLORED_CM_XI.name, COLORED_MSE.name
 
 
 def collect(cfg: PushTStudyConfig, root: str | Path) -> dict:
@@ -112,7 +111,7 @@ def arm_table(study: dict) -> list[dict]:
 
 
 def format_arm_table(study: dict) -> str:
-    """The arm table as Markdown (mean ± sd over seeds; one seed: ± episode standard error, marked *)."""
+    """The arm table as Markdown (mean ± sd over seeds; one seed: ± episode standard error, marked ``*``)."""
     def f(st, digits=3):
         if not st["n"]:
             return "—"

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .arms import COLORED_CM_XI, WHITE_MSE
+
 
 def markdown(header: list[str], rows: list[list]) -> str:
     """A Markdown table; cells are written with `str` (pipes escaped)."""
@@ -62,7 +64,7 @@ def arm_differences(study: dict, pairs) -> list[dict]:
 
 
 def residual_summary(study: dict, alpha_arms: dict, keys,
-                     extra_arms=("white-mse", "colored-cm-xi")) -> tuple[str, dict]:
+                     extra_arms=(WHITE_MSE.name, COLORED_CM_XI.name)) -> tuple[str, dict]:
     """Per arm of the alpha sweep (and `extra_arms`): the arm mean of each residual key; returns the Markdown table
     and the stats {key: {alpha: arm_metric}} of the alpha arms."""
     from .study_report import arm_metric, arm_units

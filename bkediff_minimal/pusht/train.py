@@ -33,7 +33,6 @@ import copy
 import dataclasses
 import json
 import math
-import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,6 +50,7 @@ from ..experiments.progress import progress
 from ..kernels import matern_gram, time_grid
 from ..losses import loss_by_name, mse_loss
 from ..training import adamw, cosine_lr, draw_steps_and_noise, optimizer_step
+from .arms import BASELINE, STANDARD_ARMS, parse_arm  # noqa: F401 (STANDARD_ARMS: re-exported)
 from .dataset import contents_problem, fingerprint as dataset_fingerprint, load
 from .frames import demonstration_frames
 from .observations import WindowFrames
@@ -58,31 +58,6 @@ from .policy import DiffusionPolicy
 from .replay_buffer import is_replay_zarr, read_replay_zarr
 from .spec import PolicySpec
 from .window_dataset import PushTWindowDataset
-
-ARM_RE = re.compile(r"^(white|colored)-(mse|cm|mixed)([0-9]*\.?[0-9]+)?(-xi)?$")
-STANDARD_ARMS = ("white-mse", "colored-mse", "colored-cm", "colored-mixed0.25", "colored-mixed0.5",
-                 "colored-mixed0.75")
-
-
-def parse_arm(arm: str, alpha: float = 0.5) -> dict:
-    """``'colored-mixed0.25'`` -> ``{'noise': 'colored', 'loss': 'mixed', 'alpha': 0.25, 'prediction': 'eta'}``.
-
-    A ``-xi`` suffix (``colored-cm-xi``) selects the white-output parameterization eta_hat = L xi_hat
-    (`PolicySpec.prediction`); without it the network predicts eta directly (the paper's literal method)."""
-    m = ARM_RE.match(str(arm).strip())
-    if not m:
-        raise ValueError(f"arm={arm!r} is not '<noise>-<loss>' with noise in {{white, colored}} and loss in "
-                         "{mse, cm, mixed, mixed<alpha>}, optionally '-xi', e.g. 'white-mse', 'colored-cm', "
-                         "'colored-mixed0.25', 'colored-cm-xi'")
-    noise, loss, a, xi = m.groups()
-    if a is not None and loss != "mixed":
-        raise ValueError(f"arm={arm!r}: only the mixed loss takes an alpha suffix")
-    alpha = float(a) if a is not None else float(alpha)
-    if loss == "mixed" and not 0.0 <= alpha <= 1.0:
-        raise ValueError(f"arm={arm!r}: alpha must lie in [0, 1], got {alpha}")
-    return dict(noise=noise, loss=loss, alpha=alpha if loss == "mixed" else {"mse": 0.0, "cm": 1.0}[loss],
-                prediction="xi" if xi else "eta")
-
 
 # The policy's fields a training run sets, taken from `PolicySpec` (names, types, defaults): the arm decides the noise
 # and the prediction, and `policy_spec` writes meta. Fields the recorded configs predate enter a config's JSON (its
@@ -114,7 +89,7 @@ class PolicyTrainConfig(ExperimentConfig, _SpecFields):
     DDIM eta, clipping) are `PolicySpec`'s own (`SPEC_FIELDS`, same names and defaults), passed on by `policy_spec`.
     """
 
-    arm: str = "white-mse"
+    arm: str = BASELINE
     alpha: float = 0.5  # mixed arms without an alpha suffix
     seed: int = 0
     dataset: str = ""  # path of a demonstration .npz; '' = the shipped one (pusht.dataset.DEFAULT_PATH)
