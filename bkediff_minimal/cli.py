@@ -177,7 +177,7 @@ def _load_optional_commands() -> None:
     """Commands of sub-packages (PushT, CONWIP, ...) live with their code; import them if present."""
     import importlib
 
-    for mod in ("bkediff_minimal.claims.run", "bkediff_minimal.pusht.cli", "bkediff_minimal.conwip.cli",
+    for mod in ("bkediff_minimal.web.claims_run", "bkediff_minimal.pusht.cli", "bkediff_minimal.conwip.cli",
                 "bkediff_minimal.hj.cli", "bkediff_minimal.web.execution"):
         try:
             m = importlib.import_module(mod)

@@ -7,8 +7,8 @@ import json
 import pytest
 
 from bkediff_minimal import report
-from bkediff_minimal.claims import run
 from bkediff_minimal.claims.records import read_records, recorded_dir
+from bkediff_minimal.web import claims_run as run
 
 
 def test_claim_chapters_in_book_order():

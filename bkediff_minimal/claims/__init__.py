@@ -13,7 +13,7 @@ Thresholds are constants of the rule's module; two measurements differ only beyo
     claims.record("T2", z_max=z_max, corr_max=corr_max, t_p=cfg.t_p, n_times=4, n_mc=cfg.n_mc,
                   seeds=[cfg.seed], experiment="03_ou_modes")
 
-`claims.run` is the command that recomputes every chapter's claims without building the book
+`web.claims_run` is the command that recomputes every chapter's claims without building the book
 (``python -m bkediff_minimal claims --profile ci|book [--record]``).
 """
 from .records import STATUSES, Claim, claim, load_claims, write_record

@@ -41,7 +41,7 @@ RECORDED_PROFILE = "book"  # the profile whose recorded chapter records a clone 
 LOG_ENV = "BKEDIFF_CLAIMS_LOG"  # a file each written record's id is appended to (how the claims command counts)
 # Modules a chapter imports that only display, dispatch or write results: not part of what produced a number.
 NOT_MEASURING = ("bkediff_minimal.report", "bkediff_minimal.cli", "bkediff_minimal.__main__", "bkediff_minimal.web",
-                 "bkediff_minimal.experiments.chapter", "bkediff_minimal.claims.run",
+                 "bkediff_minimal.experiments.chapter",
                  # figures and Markdown tables of the chapters (pusht.tables reads the report to show claim rows)
                  "bkediff_minimal.pusht.tables", "bkediff_minimal.pusht.plots", "bkediff_minimal.conwip.plots",
                  "bkediff_minimal.hj.plots")

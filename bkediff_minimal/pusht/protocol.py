@@ -29,7 +29,8 @@ from ..experiments.recorded import status, write_provenance
 from ..paths import repo_root, results_root
 from .bootstrap import bootstrap_ci, paired_difference, pooled_ci, pooled_difference
 from .protocol_rollouts import EXPERIMENT, SHIPPED_ARMS, ProtocolConfig, evaluate_policies
-from .study_plan import parse_unit, study_root, unit_name
+from .study_plan import PushTStudyConfig, parse_unit, study_root, unit_name
+from .study_results import compare_recorded, load_recorded
 from .train import parse_arm
 
 __all__ = ["CONVENTION_NAMES", "EXPERIMENT", "SHIPPED_ARMS", "ProtocolConfig", "alpha_family", "arm_pairs",
@@ -53,9 +54,6 @@ def unit_weights(cfg: ProtocolConfig, work_root: str | Path | None = None) -> di
     """
     if not cfg.units:
         return {}
-    from .study_plan import PushTStudyConfig
-    from .study_record import compare_recorded, load_recorded
-
     rec = load_recorded()
     if rec is None:
         raise FileNotFoundError(f"no recorded study under {results_root() / 'pusht'}: units need its record")
@@ -143,8 +141,6 @@ def pairwise(res: dict, cfg: ProtocolConfig, conv: str) -> list[dict]:
 def policy_units(names: Sequence[str]) -> dict[str, dict]:
     """{policy name: {'arm', 'seed'}} for the policies the protocol scored: a shipped arm's name stands for the unit
     whose weights ship (`results/pusht/runs.json`'s 'weights'), a unit's name ('<arm>-s<seed>') for itself."""
-    from .study_record import load_recorded
-
     rec = load_recorded()
     if rec is None:
         raise FileNotFoundError(f"no recorded study under {results_root() / 'pusht'}: the arms' seeds need its record")

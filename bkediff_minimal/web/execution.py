@@ -369,7 +369,7 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
                 log(f"  {stem}: {res['seconds']:.0f} s")
     out["wall_s"] = round(time.perf_counter() - t_start, 1)
     if profile in recording_profiles() and todo:  # this run wrote results/claims/<profile>/: say which run it was
-        from ..claims.run import write_run_provenance
+        from .claims_run import write_run_provenance
 
         ran = {s: e for s, e in out["chapters"].items() if not e.get("cached")}
         write_run_provenance(profile, {s: e for s, e in ran.items() if e.get("claims") or "error" in e},

@@ -1,12 +1,13 @@
 """Recompute every chapter's claims without building the book: ``python -m bkediff_minimal claims``.
 
 ``python -m bkediff_minimal claims --profile ci|book [--record] [--jobs N] [--chapters STEM ...]`` executes the
-chapters that measure a claim as notebooks (jupytext reads each MyST chapter, a fresh ``python3`` kernel runs it headless,
-`experiments.chapter.execute_chapter`; no HTML), in book order, in the given profile, on the usual artifact cache
-(so a run after a book build is quick). Every chapter writes its records to ``_artifacts/claims/<profile>/``;
-with ``--record`` they are also written to ``results/claims/<profile>/`` (``BKEDIFF_RECORD_CLAIMS``, see
-`claims.records`), together with ``provenance.json`` (profile, commit, machine, wall time and claim ids per
-chapter). After a complete ``--record`` run, records of ids that no chapter wrote any more are removed.
+chapters that measure a claim as notebooks (jupytext reads each MyST chapter, a fresh ``python3`` kernel runs it
+headless, `experiments.chapter.execute_chapter`; no HTML), in book order, in the given profile, on the usual
+artifact cache (so a run after a book build is quick). Every chapter writes its records to
+``_artifacts/claims/<profile>/``; with ``--record`` they are also written to ``results/claims/<profile>/``
+(``BKEDIFF_RECORD_CLAIMS``, see `claims.records`), together with ``provenance.json`` (profile, commit, machine, wall
+time and claim ids per chapter). After a complete ``--record`` run, records of ids that no chapter wrote any more
+are removed.
 
 ``python -m bkediff_minimal claims --recorded pusht`` re-derives the recorded PushT study's claims from its
 recorded files with today's rules (`pusht.study_report.rederive_recorded_claims`).
@@ -21,15 +22,20 @@ import tempfile
 import time
 from pathlib import Path
 
-from .records import LOG_ENV, RECORD_ENV, live_dir, read_records, recorded_dir
+from ..claims.records import LOG_ENV, RECORD_ENV, live_dir, load_claims, read_records, recorded_dir
+from ..experiments.artifacts import atomic_write_text
+from ..experiments.chapter import book_chapters, execute_chapter
+from ..experiments.config import PROFILES, current_profile
+from ..experiments.machine import describe, machine_description
+from ..experiments.recorded import git_commit
+from ..pusht.study_record import rederive_recorded_claims
+from ..report import CHAPTER_OF
 
 PROVENANCE = "provenance.json"
 
 
 def claim_chapters() -> list[str]:
     """Stems of the chapters that record a claim, in book order (`report.CHAPTER_OF`)."""
-    from ..experiments.chapter import book_chapters
-    from ..report import CHAPTER_OF
 
     measuring = set(CHAPTER_OF.values())
     return [c for c in book_chapters() if c in measuring]
@@ -47,7 +53,6 @@ def _print(msg: str) -> None:
 def run_chapter(stem: str, profile: str, env: dict, timeout: int = 3600) -> dict:
     """Execute one chapter headless in `profile`; returns {'wall_s', 'claims' (ids it recorded), 'finished'} and
     'error' if a cell failed."""
-    from ..experiments.chapter import execute_chapter
 
     t0 = time.time()
     entry: dict = {}
@@ -71,7 +76,6 @@ def run_chapters(profile: str, chapters: list[str] | None = None, record: bool =
     """Execute `chapters` (default: every chapter with a claim) in `profile`, `jobs` at a time (a chapter that
     reads others' records after them); returns ``{"chapters": {stem: {"wall_s", "claims", "error"}}, "ok",
     "wall_s"}`` and, with `record`, writes ``results/claims/<profile>/`` and its provenance."""
-    from ..experiments.config import PROFILES
 
     if profile not in PROFILES:
         raise ValueError(f"profile={profile!r} is not a profile; expected one of {', '.join(PROFILES)}")
@@ -134,9 +138,6 @@ def write_run_provenance(profile: str, chapters: dict, command: str, wall_s: flo
     "seconds", "claims", "error"?}}): the run's command, commit, machine and wall time, and per chapter when, at
     which commit and on which machine its records were written. Chapters this run did not execute keep their
     entries from the run that did (their records are that run's)."""
-    from ..experiments.artifacts import atomic_write_text
-    from ..experiments.machine import describe, machine_description
-    from ..experiments.recorded import git_commit
 
     folder = recorded_dir(profile)
     folder.mkdir(parents=True, exist_ok=True)
@@ -163,7 +164,6 @@ def write_run_provenance(profile: str, chapters: dict, command: str, wall_s: flo
 
 def summary(profile: str, ids=None) -> str:
     """One line per claim record of `profile` written on this machine: id, status, measured (shortened)."""
-    from .records import load_claims
 
     recs = read_records(live_dir(profile))
     lines = []
@@ -190,12 +190,10 @@ def _args(p: argparse.ArgumentParser) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     if args.recorded:
-        from ..pusht.study_record import rederive_recorded_claims  # pusht imports claims: not at module top
 
         ids = rederive_recorded_claims(args.recorded)
         print(f"re-derived {len(ids)} claims of results/{args.recorded}/claims/: {', '.join(ids)}")
         return 0
-    from ..experiments.config import current_profile
 
     profile = args.profile or current_profile()
     res = run_chapters(profile, args.chapters, record=args.record, timeout=args.timeout, jobs=args.jobs)
