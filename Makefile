@@ -38,6 +38,18 @@ book: $(STAMP)
 	BKEDIFF_BOOK_CACHE=_build/.jupyter_cache/$(PROFILE) BKEDIFF_PROFILE=$(PROFILE) $(BIN)/jupyter-book build . --all
 	@echo "The book: _build/html/index.html (profile $(PROFILE))"
 
+# The instructor build: the same chapters from the same execution cache as `make book` (the same execute step: it
+# runs only what changed), rendered with the graded problem sets' solutions (_config.yml's graded_problem_sets;
+# bkediff_minimal/web/instructor.py) into a folder of its own, its doctrees apart from the student book's.
+# `make book` stays the student book: each graded problem with a note instead of its solution.
+.PHONY: instructor-book
+instructor-book: $(STAMP)
+	BKEDIFF_RECORD_CLAIMS=book BKEDIFF_PROFILE=$(PROFILE) $(BIN)/python -m bkediff_minimal execute \
+	  --profile $(PROFILE) --jobs $(JOBS) --times _build/execution_times.json
+	BKEDIFF_INSTRUCTOR=1 BKEDIFF_BOOK_CACHE=_build/.jupyter_cache/$(PROFILE) BKEDIFF_PROFILE=$(PROFILE) \
+	  $(BIN)/jupyter-book build . --all --path-output _build/instructor
+	@echo "The instructor build: _build/instructor/_build/html/index.html (profile $(PROFILE)); not for students"
+
 # The notebook tests and the strict build each execute one chapter at a time, on one core: on two cores they run
 # side by side (what one computes into the artifact cache the other reads; the cache's file locks keep them apart).
 test: $(STAMP)

@@ -36,6 +36,18 @@ parts:
       - file: book/22_bottleneck_detection
       - file: book/23_hj_dispatch
       - file: book/29_problems_manufacturing
+  # One slide outline per week of the course plan (plain pages, nothing to execute). A glob, not `file:` entries:
+  # the toc walkers (experiments.chapter.book_chapters) read every `file:` as a chapter book/<stem>.md.
+  - caption: Slides
+    chapters:
+      - glob: book/slides/week*
   - caption: Reproduction
     chapters:
       - file: book/90_report
+  # Generated from the docstrings (bkediff_minimal.web.api_reference writes book/api/generated/ at every build: one
+  # page per top-level subpackage). Globs, not `file:` entries: the toc walkers (experiments.chapter.book_chapters)
+  # read every `file:` as a chapter book/<stem>.md and the report as the last one.
+  - caption: API reference
+    chapters:
+      - glob: book/api/index
+      - glob: book/api/generated/*

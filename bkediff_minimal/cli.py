@@ -1,7 +1,9 @@
 """Command line: ``python -m bkediff_minimal <command>``.
 
-Commands register themselves in `COMMANDS` (name -> (help, add_arguments, run)); each part of the library that
-offers a command (training a policy, generating the PushT dataset, recording a full run) adds one here.
+Every command is declared once, in `COMMANDS` (name -> `Command`: its help line and the module whose two functions
+declare its options and run it); a part of the library that offers a command (training a policy, generating the
+PushT dataset, recording a full run) keeps those functions with its code and adds one entry here. Only the
+command asked for imports its module.
 
 Bad input ends a command with one line on stderr, ``error: <what> (<argument> = <value>; expected <range>)``, and
 exit code 2 (`bkediff_minimal.errors`); work stopped early on request exits 3; any other failure prints one line
@@ -10,10 +12,14 @@ and exits 1. ``--debug`` (anywhere on the command line) or ``BKEDIFF_DEBUG=1`` s
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
+from dataclasses import dataclass
 
+from . import report
 from .errors import UserError, check_choice, one_line
+from .experiments import canary
 
 DEBUG_ENV = "BKEDIFF_DEBUG"
 PROFILE_CHOICES = ("ci", "book", "full", "paper")
@@ -124,8 +130,6 @@ def _report_args(p: argparse.ArgumentParser) -> None:
 
 
 def _report_run(args: argparse.Namespace) -> int:
-    from . import report
-
     rows = report.claims_table(args.profile)
     print(report.render_markdown(args.profile, rows) if args.markdown else report.render_text(args.profile, rows))
     bad = [r["source"] for r in rows if r["decided"] == report.UNREADABLE]
@@ -146,8 +150,6 @@ def _canary_args(p: argparse.ArgumentParser) -> None:
 
 
 def _canary_run(args: argparse.Namespace) -> int:
-    from .experiments import canary
-
     if args.record:
         check_choice("--record", args.record, sorted(canary.RECORDED), what="recorded experiment")
     if args.tree is not None:
@@ -166,26 +168,54 @@ def _canary_run(args: argparse.Namespace) -> int:
                        None if measure is None else (measure or list(canary.RECORDED)))
 
 
+@dataclass(frozen=True)
+class Command:
+    """One command: its help line, and the module with the two functions that declare its options and run it. The
+    module is imported only when its command is asked for (``report`` does not pay for torch)."""
+
+    help: str
+    module: str
+    arguments: str  # name of ``f(parser)`` that adds the command's options
+    run: str  # name of ``f(args) -> exit code``
+
+    def functions(self):
+        m = importlib.import_module(self.module)
+        return getattr(m, self.arguments), getattr(m, self.run)
+
+
+_PUSHT, _POLICY = "bkediff_minimal.pusht.cli", "bkediff_minimal.pusht.policy_cli"
+_CONWIP = "bkediff_minimal.conwip.cli"
+# Every command of ``python -m bkediff_minimal``, declared here once.
 COMMANDS = {
-    "report": ("print the reproduction report, claim by claim", _report_args, _report_run),
-    "canary": ("check that every recorded experiment still belongs to today's code (re-runs its canary)",
-               _canary_args, _canary_run),
+    "report": Command("print the reproduction report, claim by claim", __name__, "_report_args", "_report_run"),
+    "canary": Command("check that every recorded experiment still belongs to today's code (re-runs its canary)",
+                      __name__, "_canary_args", "_canary_run"),
+    "claims": Command("recompute every chapter's claims headless in a profile (no HTML); --record writes "
+                      "results/claims/<profile>/; --recorded pusht re-derives the recorded study's claims",
+                      "bkediff_minimal.web.claims_run", "_args", "_run"),
+    "pusht-dataset": Command("generate the PushT expert demonstrations (parallel)", _PUSHT, "_dataset_args",
+                             "_dataset_run"),
+    "pusht-evaluate": Command("score the PushT expert or a random policy on the evaluation seeds", _PUSHT,
+                              "_eval_args", "_eval_run"),
+    "pusht-train": Command("train a PushT diffusion policy arm (resumable)", _POLICY, "_train_args", "_train_run"),
+    "pusht-policy-eval": Command("score a trained PushT diffusion policy on the evaluation seeds", _POLICY,
+                                 "_eval_args", "_eval_run"),
+    "pusht-study": Command("train, evaluate and diagnose every arm and seed of the PushT study (resumable; "
+                           "--status, --record)", _POLICY, "_study_args", "_study_run"),
+    "pusht-switch": Command("closed-loop scores of samplers that switch denoisers between diffusion steps", _PUSHT,
+                            "_switch_args", "_switch_run"),
+    "pusht-protocol": Command("score the shipped PushT policies on many episodes under both seed conventions, "
+                              "with bootstrap intervals", _PUSHT, "_protocol_args", "_protocol_run"),
+    "conwip-bench": Command("simulated CONWIP steps per second", _CONWIP, "_bench_args", "_bench_run"),
+    "conwip-forecast": Command("train and evaluate the WIP forecasters (cached)", _CONWIP, "_profile_args",
+                               "_forecast_run"),
+    "conwip-detect": Command("run the bottleneck-detector study (cached)", _CONWIP, "_profile_args", "_detect_run"),
+    "hj-envelope": Command("solve the HJ dispatch envelope, print the safe fraction", "bkediff_minimal.hj.cli",
+                           "_args", "_run"),
+    "execute": Command("execute the book's chapters into the execution cache that `make book` renders from (two at "
+                       "a time; only chapters whose code, library closure or inputs changed)",
+                       "bkediff_minimal.web.execution", "_args", "_run"),
 }
-
-
-def _load_optional_commands() -> None:
-    """Commands of sub-packages (PushT, CONWIP, ...) live with their code; import them if present."""
-    import importlib
-
-    for mod in ("bkediff_minimal.web.claims_run", "bkediff_minimal.pusht.cli", "bkediff_minimal.conwip.cli",
-                "bkediff_minimal.hj.cli", "bkediff_minimal.web.execution"):
-        try:
-            m = importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name and e.name.startswith("bkediff_minimal"):
-                continue
-            raise
-        COMMANDS.update(getattr(m, "COMMANDS", {}))
 
 
 def _debug_requested(argv: list[str]) -> bool:
@@ -217,25 +247,24 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = _debug_requested(argv)
     argv = [a for a in argv if a != "--debug"]
-    _load_optional_commands()
-    parser = ArgumentParser(prog="python -m bkediff_minimal", description=__doc__.splitlines()[0])
-    parser.add_argument("--debug", action="store_true",
-                        help=f"show the traceback of an error (also: {DEBUG_ENV}=1); accepted anywhere")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
-    subparsers = {}
-    for name, (help_, add_args, _) in COMMANDS.items():
-        subparsers[name] = sp = sub.add_parser(name, help=help_)
-        add_args(sp)
     command = next((a for a in argv if not a.startswith("-")), None)
     if command not in COMMANDS and not {"-h", "--help"} & set(argv):  # before argparse: its own text names no range
         e = UserError("unknown command" if command else "no command", "command", command or "",
                       "one of " + ", ".join(COMMANDS))
         print(f"error: {one_line(e)}", file=sys.stderr, flush=True)
         return 2
+    parser = ArgumentParser(prog="python -m bkediff_minimal", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true",
+                        help=f"show the traceback of an error (also: {DEBUG_ENV}=1); accepted anywhere")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=ArgumentParser)
+    subparsers = {name: sub.add_parser(name, help=cmd.help) for name, cmd in COMMANDS.items()}
+    if command in COMMANDS:  # only the command asked for loads its module and declares its options
+        add_arguments, run = COMMANDS[command].functions()
+        add_arguments(subparsers[command])
     args = parser.parse_args(argv)
     try:
         _check_environment()
-        return COMMANDS[args.command][2](args)
+        return run(args)
     except KeyboardInterrupt:
         if debug:
             raise

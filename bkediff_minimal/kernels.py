@@ -10,7 +10,7 @@ has closed forms at half-integer nu (R&W eq. 4.16):
     nu = 3/2: sigma^2 (1 + sqrt(3) r/l) exp(-sqrt(3) r/l)          (the paper's kernel; PushT l = 0.3, sigma^2 = 1)
     nu = 5/2: sigma^2 (1 + sqrt(5) r/l + 5 r^2/(3 l^2)) exp(-sqrt(5) r/l)
 
-The Gram matrix on a time grid t_1 < ... < t_p is K_ij = k(|t_i - t_j|); colored noise is eta = L xi with
+The Gram matrix on a time grid t_1 < ... < t_p is ``K_ij = k(|t_i - t_j|)``; colored noise is eta = L xi with
 L = chol(K + jitter I). The condition number of K grows quickly with the resolution (about t_p^4 for nu = 3/2),
 so `stable_cholesky` adds the smallest jitter from a geometric ladder that lets the factorization succeed, and
 reports it.
@@ -96,7 +96,7 @@ def _check_grid(t) -> np.ndarray:
 
 
 def matern_gram(t, nu: float = 1.5, length_scale: float = 0.3, variance: float = 1.0) -> np.ndarray:
-    """Gram matrix K_ij = k_nu(|t_i - t_j|) on a strictly increasing grid `t` (float64)."""
+    """Gram matrix ``K_ij = k_nu(|t_i - t_j|)`` on a strictly increasing grid `t` (float64)."""
     t = _check_grid(t)
     return matern(np.abs(t[:, None] - t[None, :]), nu=nu, length_scale=length_scale, variance=variance)
 

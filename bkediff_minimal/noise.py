@@ -29,9 +29,12 @@ class GaussianNoise:
 
     Parameters
     ----------
-    L : lower-triangular (t_p, t_p) factor of the covariance (float64 array or tensor).
-    jitter : what was added to the diagonal of K before factoring (reported, 0 for white noise).
-    name : a label for figures and logs.
+    L
+        lower-triangular (t_p, t_p) factor of the covariance (float64 array or tensor).
+    jitter
+        what was added to the diagonal of K before factoring (reported, 0 for white noise).
+    name
+        a label for figures and logs.
     """
 
     def __init__(self, L, jitter: float = 0.0, name: str = "noise", dtype: torch.dtype = torch.float32):
@@ -58,7 +61,7 @@ class GaussianNoise:
 
     @property
     def cov(self) -> torch.Tensor:
-        """C = L L^T (float64): the covariance of one draw along time, K + jitter I for colored noise."""
+        """The covariance C = L L^T (float64) of one draw along time, K + jitter I for colored noise."""
         return self.L64 @ self.L64.T
 
     def _check(self, x: torch.Tensor, what: str) -> None:
@@ -129,7 +132,7 @@ class WhiteNoise(GaussianNoise):
 
 
 class ColoredNoise(GaussianNoise):
-    """Matérn-colored noise on the grid t_i = i/(t_p - 1): C = K + jitter I, K_ij = k_nu(|t_i - t_j|).
+    """Matérn-colored noise on the grid t_i = i/(t_p - 1): C = K + jitter I, ``K_ij = k_nu(|t_i - t_j|)``.
 
     `K` is the Gram matrix (float64 numpy), `t` the grid, `jitter` the smallest diagonal shift that let K factor.
     """

@@ -71,7 +71,7 @@ def sample_transition(a0, s, eigenvalues, rng=None) -> np.ndarray:
 def exact_path(a0, eigenvalues, s_end: float, n_steps: int, rng=None) -> np.ndarray:
     """An exact path on the grid s_j = j s_end / n_steps by chaining exact transitions (no time-step error).
 
-    Returns shape (n_steps + 1, *a0.shape), the first entry a0."""
+    Returns shape ``(n_steps + 1, *a0.shape)``, the first entry a0."""
     n_steps = _check_steps(n_steps)
     s_end = float(_check_time("s_end", s_end))
     rng = _rng(rng)

@@ -45,7 +45,9 @@ from .experiments.provenance import changed_modules, current_tree
 from .experiments.recorded import status as experiment_status
 from .paths import results_root
 
-# Which chapter measures each claim (shown while a claim has no record yet).
+#: Which chapter measures each claim (shown while a claim has no record yet).
+#:
+#: :meta hide-value:
 CHAPTER_OF = {
     **{c: "02_mercer_spectra" for c in ("T1", "T3", "T4", "T5", "P14", "M1")},
     "T2": "03_ou_modes",

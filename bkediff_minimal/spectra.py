@@ -330,7 +330,7 @@ def shift_kl(h, K, max_jitter: float = 1e-2) -> np.ndarray | float:
 
 
 def shift_total_variation(h, K, max_jitter: float = 1e-2) -> np.ndarray | float:
-    """Total variation distance sup_A |N(h, K)(A) - N(0, K)(A)| = 2 Phi(||h||_K / 2) - 1 (the two Gaussians differ
+    """Total variation distance ``sup_A |N(h, K)(A) - N(0, K)(A)| = 2 Phi(||h||_K / 2) - 1`` (the two Gaussians differ
     only along the whitened direction K^{-1/2} h); -> 1 (mutual singularity) as the discrete CM norm diverges."""
     from scipy.special import erf
 

@@ -128,7 +128,7 @@ def run_toy(cfg: ToyDiffusionConfig, refresh: bool = False) -> dict:
 
 # ------------------------------------------------------------------------------------- sample statistics
 def roughness(x) -> float:
-    """Mean squared second difference per point, times (t_p - 1)^4 (a discrete int |x''|^2 dt, grid-independent)."""
+    """Mean squared second difference per point, times (t_p - 1)^4 (a discrete ``int |x''|^2 dt``, grid-independent)."""
     x = np.asarray(x, dtype=float)
     h = 1.0 / (x.shape[1] - 1)
     return float(np.mean(np.diff(x, n=2, axis=1) ** 2) / h**4 * h * (x.shape[1] - 2))

@@ -109,8 +109,13 @@ def test_chapter_runs_in_a_kernel_and_a_restart_picks_up_the_cache(lab, tmp_path
     assert status == 200
     cache = tmp_path / "_artifacts"
     first = execute_chapter(RUN_CHAPTER, "ci", artifacts=cache, notebook=nbformat.from_dict(model["content"]))
-    header = "".join(o.get("text", "") for o in first["notebook"].cells[
-        next(i for i, c in enumerate(first["notebook"].cells) if c.cell_type == "code")].outputs)
+    outputs = first["notebook"].cells[next(i for i, c in enumerate(first["notebook"].cells)
+                                           if c.cell_type == "code")].outputs
+    # one output: an HTML line with the rest folded under it (<details>), and all of it as plain text
+    assert [o.output_type for o in outputs] == ["display_data"]
+    assert "<details" in outputs[0].data["text/html"] and '0.9em">Profile ci · fixed seeds · ' in \
+        outputs[0].data["text/html"]
+    header = outputs[0].data["text/plain"]
     assert f"Chapter {RUN_CHAPTER} runs in profile 'ci' (from BKEDIFF_PROFILE)" in header
     assert "book " in header and "ci " in header
     written = _result_files(cache)

@@ -243,12 +243,12 @@ def test_predict_action_shape_and_bounds():
 
 
 def test_cli_trains_and_writes_a_loadable_policy(tmp_path, capsys):
-    from bkediff_minimal.pusht.policy_cli import COMMANDS
+    from bkediff_minimal.cli import COMMANDS
 
     d = synthetic_demos()
     npz = tmp_path / "demos.npz"
     np.savez(npz, **d, meta=np.array(json.dumps({"synthetic": True})))
-    add, run = COMMANDS["pusht-train"][1], COMMANDS["pusht-train"][2]
+    add, run = COMMANDS["pusht-train"].functions()
     import argparse
 
     p = argparse.ArgumentParser()

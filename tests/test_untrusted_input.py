@@ -39,13 +39,13 @@ def test_a_crafted_checkpoint_in_a_study_folder_is_refused_not_run(tmp_path, mon
     import torch
 
     from bkediff_minimal.experiments.artifacts import CorruptFileError
-    from bkediff_minimal.pusht import study_record
+    from bkediff_minimal.pusht import study_results
     from bkediff_minimal.pusht.study import PushTStudyConfig
-    from bkediff_minimal.pusht.study_record import compare_recorded, load_recorded
+    from bkediff_minimal.pusht.study_results import compare_recorded, load_recorded
 
     monkeypatch.setenv("BKEDIFF_RESULTS", str(REPO / "results"))  # the committed study (read only)
     # the study's standing (its canary, 20 s) is not what this test is about
-    monkeypatch.setattr(study_record, "status", lambda name, run=True: {"status": "current", "detail": ""})
+    monkeypatch.setattr(study_results, "status", lambda name, run=True: {"status": "current", "detail": ""})
     rec = load_recorded()
     name = rec["units"][0]["name"]
     marker = tmp_path / "ran"

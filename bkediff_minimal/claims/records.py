@@ -28,7 +28,7 @@ from typing import Any, Iterable
 from ..experiments.artifacts import atomic_write_text, config_json
 from ..experiments.config import current_profile
 from ..experiments.machine import machine_description
-from ..experiments.provenance import fingerprint_of, loaded_project_modules
+from ..experiments.provenance import current_tree, fingerprint_of, loaded_project_modules
 from ..experiments.recorded import git_commit
 from ..paths import artifact_root, package_data, results_root
 
@@ -95,7 +95,6 @@ def rule_fingerprint(*rules: Any) -> dict:
     there leaves recorded decisions standing; a change to a rule, its thresholds or the statistics it uses does not."""
     import hashlib
 
-    from ..experiments.provenance import current_tree
 
     tree = current_tree()
     roots = sorted({getattr(r, "__module__", r) for r in rules})

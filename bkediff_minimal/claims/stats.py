@@ -44,7 +44,7 @@ def below(d: float, se: float, k: float = K_SE) -> bool:
 
 
 def differs(d: float, se: float, k: float = K_SE) -> bool:
-    """|d| exceeds `k` standard errors: a difference, not noise."""
+    """``|d|`` exceeds `k` standard errors: a difference, not noise."""
     return above(d, se, k) or below(d, se, k)
 
 

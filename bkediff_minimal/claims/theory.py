@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from .registry import Decision, rule
+from .stats import above
 
 # T1: the paper's exponent and how close a fitted slope must be to count as it
 T1_PAPER, T1_THEORY, T1_TOL = -3.0, -4.0, 0.25
@@ -27,7 +28,7 @@ T6_DIVERGES, T6_BOUNDED = 0.5, 0.2
 # stats.K_SE standard errors (`stats.above`)
 # T8: the residual of a true solution vanishes (float64) and that of a perturbed one does not
 T8_ZERO, T8_PERTURBED = 1e-6, 1e-3
-# P14 and M1: the paper's values and the half-unit of their last digit (a value matches if it rounds to it)
+#: The paper's values for P14 and M1 and the half-unit of their last digit (a value matches if it rounds to it)
 SPECTRAL_PAPER = {"P14 trace": (2.8, 0.05, "tr"), "P14 r_eff": (4.0, 0.5, "r"), "M1 r_eff": (2.9, 0.05, "r"),
                   "P14 '2.8' read as an r_eff": (2.8, 0.05, "r")}
 PROJECT_GRID = "[0,1], i/(t_p-1)"
@@ -159,8 +160,6 @@ def t7(*, t_p, tv_exact, tv_exact_se, kl_exact, tv_model, tv_model_se, excess_mo
     is read on its own; the theorem is given the better one. Reproduced if under one of them neither (i) nor (ii)
     grows by more than 2 s.e. from the coarsest to the finest grid, partly if under the better one only one grows,
     not reproduced if both grow under each."""
-    from .stats import above
-
     root = np.sqrt(np.asarray(excess_model, float))
 
     def reading(tv_e, se_e, tv_m, se_m):

@@ -23,6 +23,7 @@ is conditioned on the whole past), but r_k only reads the component of the resid
 own trajectory. The trace is exact (96 directions) or a colored Hutchinson estimate.
 
 Baselines (one score per station and run; the largest score names the bottleneck):
+
 * ``mean_queue``: the station's mean queue over the run (Little: the bottleneck holds the jobs);
 * ``busy_fraction``: the fraction of snapshots with a non-empty queue (a snapshot estimate of utilization);
 * ``lstm_error``: the LSTM forecaster's RMSE on that station's future (z units), the "LSTM+CONWIP" detector;
@@ -48,10 +49,11 @@ from ..experiments.progress import progress
 from ..residual import continuous_eps, h_norm, reverse_residual
 from .configs import ForecastConfig
 from .datasets import make_windows
-from .forecasters import forecast_noise, load_forecasters, train_forecasters
+from .forecasters import forecast_noise, load_forecasters, make_splits, train_forecasters
 from .line import LineConfig, simulate_line
 from .lp import throughput_lp
 
+#: The detectors compared, the residual first (each names the station it scores highest as the bottleneck).
 DETECTORS = ("residual", "denoiser_error", "lstm_error", "mean_queue", "busy_fraction", "random")
 
 
@@ -222,7 +224,6 @@ def run_detector_study(dcfg: DetectorConfig, fcfg: ForecastConfig, refresh: bool
     def compute(work) -> dict:
         torch.set_num_threads(1)
         diff, lstm = load_forecasters(fcfg, trained)
-        from .forecasters import make_splits
 
         splits, _ = make_splits(fcfg)
         mean, std = splits.mean, splits.std

@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from bkediff_minimal.conwip.configs import ForecastConfig
+from bkediff_minimal.conwip.forecast_sweep import METHODS, evaluate_chosen, train_run
+
 CANARY_STEPS = 12  # optimizer steps per forecaster: enough to move every weight, few enough to stay in seconds
 TIMING = ("train_s", "wall_s", "time")  # measured times are not outputs
 
@@ -33,9 +36,6 @@ def _numbers(prefix: str, d: dict) -> dict[str, np.ndarray]:
 def forecaster_canary() -> dict:
     """Stages 'train' (each forecaster's training history and validation/test RMSE) and 'evaluate' (the test
     metrics, events and point forecasts of `evaluate_chosen` on those runs)."""
-    from bkediff_minimal.conwip.configs import ForecastConfig
-    from bkediff_minimal.conwip.forecast_sweep import METHODS, evaluate_chosen, train_run
-
     cfg = ForecastConfig.for_profile("ci")
     runs = {m: train_run(cfg, m, 1e-3, CANARY_STEPS) for m in METHODS}
     train: dict[str, np.ndarray] = {}

@@ -5,6 +5,12 @@ import argparse
 import json
 import time
 
+from ..errors import check_int
+from .bottleneck import DetectorConfig, run_detector_study
+from .configs import ForecastConfig
+from .forecast_eval import run_forecasting
+from .line import LineConfig, simulate_line
+
 
 def _bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=500_000, help="simulated time steps (paper: 500,000; at most 1e7)")
@@ -12,9 +18,6 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
 
 
 def _bench_run(args) -> int:
-    from ..errors import check_int
-    from .line import LineConfig, simulate_line
-
     steps = check_int("--steps", args.steps, 1, 10_000_000)
     seed = check_int("--seed", args.seed, 0, 2**63 - 1)
     t0 = time.perf_counter()
@@ -30,26 +33,13 @@ def _profile_args(p: argparse.ArgumentParser) -> None:
 
 
 def _forecast_run(args) -> int:
-    from .configs import ForecastConfig
-    from .forecast_eval import run_forecasting
-
     res = run_forecasting(ForecastConfig.for_profile(args.profile))
     print(json.dumps({k: {m: v[m] for m in ("rmse", "rmse_over_cap")} for k, v in res["metrics"].items()}, indent=1))
     return 0
 
 
 def _detect_run(args) -> int:
-    from .bottleneck import DetectorConfig, run_detector_study
-    from .configs import ForecastConfig
-
     res = run_detector_study(DetectorConfig.for_profile(args.profile), ForecastConfig.for_profile(args.profile))
     print(json.dumps({d: {k: m[k] for k in ("p_at_1", "f1", "snr")} for d, m in res["main_metrics"].items()},
                      indent=1))
     return 0
-
-
-COMMANDS = {
-    "conwip-bench": ("simulated CONWIP steps per second", _bench_args, _bench_run),
-    "conwip-forecast": ("train and evaluate the WIP forecasters (cached)", _profile_args, _forecast_run),
-    "conwip-detect": ("run the bottleneck-detector study (cached)", _profile_args, _detect_run),
-}

@@ -13,7 +13,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..diffusion import NoiseSchedule, q_sample
+from ..diffusion import NoiseSchedule, ddim_sample, ddpm_sample, q_sample
+from .forecast_eval import ClippedX0
+from .forecasters import forecast_noise
 
 
 @torch.no_grad()
@@ -50,10 +52,6 @@ def chain_errors(model, past_z: torch.Tensor, future_jobs: np.ndarray, splits, c
 
     `past_z` (B, past, d), `future_jobs` (B, H, d); each window gets `n_samples` chains. `clip` as in
     `forecast_eval.sample_paths`. Returns ``{'t', 'x0_rmse', 'outside', 'final_rmse'}`` (final: of the paths)."""
-    from ..diffusion import ddim_sample, ddpm_sample
-    from .forecast_eval import ClippedX0
-    from .forecasters import forecast_noise
-
     noise, schedule = forecast_noise(cfg), NoiseSchedule(cfg.diffusion_steps)
     m = model if clip is None else ClippedX0(model, schedule, *clip)
     cond = past_z.flatten(1).repeat_interleave(n_samples, 0)

@@ -25,6 +25,8 @@ import numpy as np
 import torch
 
 from ..experiments.artifacts import atomic_savez, atomic_write_text, cached, load_state_dict, save_state_dict
+from ..experiments.recorded import write_provenance
+from ..paths import results_root
 from .configs import ForecastConfig
 from .datasets import starvation_events
 from .forecast_eval import event_metrics, rmse_metrics, sample_paths, x0_range
@@ -154,8 +156,6 @@ def evaluate_chosen(cfg: ForecastConfig, chosen: dict) -> dict:
 
 def record(cfg: ForecastConfig, sweep: dict, out: Path) -> Path:
     """Run the sweep and write the record (summary, chosen weights, provenance) to `out`."""
-    from ..experiments.recorded import write_provenance
-
     t0 = time.perf_counter()
     res = run_sweep(cfg, sweep)
     ev = evaluate_chosen(cfg, res["chosen"])
@@ -175,8 +175,6 @@ def record(cfg: ForecastConfig, sweep: dict, out: Path) -> Path:
 
 def read_record(root: Path | None = None) -> dict | None:
     """The recorded summary (None if there is none)."""
-    from ..paths import results_root
-
     folder = (results_root() if root is None else Path(root)) / EXPERIMENT
     if not (folder / "summary.json").exists():
         return None
@@ -195,8 +193,6 @@ def main(argv=None) -> int:
     cfg = ForecastConfig.for_profile("ci" if args.profile == "ci" else "book")
     sweep = SWEEPS[args.profile]
     if args.record:
-        from ..paths import results_root
-
         print(record(cfg, sweep, results_root() / EXPERIMENT))
     else:
         res = run_sweep(cfg, sweep)

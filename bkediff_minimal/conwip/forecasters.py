@@ -64,10 +64,10 @@ class WhiteOutput(torch.nn.Module):
         return self.noise.color(self.net(x, t, cond))
 
 
-# the diffusion arms: (loss, prediction); "cm" is the paper's literal InfDiff
+#: the diffusion arms, name -> (loss, prediction); "cm" is the paper's literal InfDiff
 ARMS = {"cm": ("cm", "eta"), "cm-xi": ("cm", "xi"), "mse": ("mse", "eta")}
 ARM_FILES = {"cm": "infdiff.pt", "cm-xi": "infdiff_xi.pt", "mse": "infdiff_mse.pt"}
-ARM_KEYS = {"cm": "infdiff", "cm-xi": "infdiff_xi", "mse": "infdiff_mse"}  # result keys (``<key>_info``, train_s)
+ARM_KEYS = {"cm": "infdiff", "cm-xi": "infdiff_xi", "mse": "infdiff_mse"}  #: result keys (``<key>_info``, train_s)
 
 
 def arm_lr(cfg: ForecastConfig, arm: str) -> float:
@@ -89,6 +89,8 @@ def make_lstm(cfg: ForecastConfig, n_stations: int = 6) -> LSTMForecaster:
 
 
 def make_splits(cfg: ForecastConfig):
+    """One simulated run of the line of `cfg`, split into training, validation and test windows: (splits, trace)
+    (`datasets.simulate_splits`)."""
     return simulate_splits(cfg.line_config(), cfg.n_steps, cfg.seed, cfg.past, cfg.horizon,
                            eval_stride=cfg.eval_stride)
 

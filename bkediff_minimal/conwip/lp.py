@@ -1,7 +1,7 @@
 """Ground truth for the bottleneck: the throughput LP and its shadow prices (the paper's "LP dual (shadow prices)
 identifies the bottleneck as the station with non-zero opportunity cost").
 
-Flow formulation of a serial line: flows x_0 (releases) and x_k out of station k,
+Flow formulation of a serial line: flows x_0 (releases) and x_k out of station k::
 
     maximize  x_n
     s.t.      x_k - x_{k-1} = 0             k = 1..n      (flow conservation: every job visits every station)

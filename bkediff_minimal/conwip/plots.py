@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from .line import LineConfig
+from .mva import mva_closed_serial
 
 
 def draw_line_diagram(ax, config: LineConfig | None = None) -> None:
@@ -95,7 +96,6 @@ def mva_comparison(rows: np.ndarray, rates, caps):
     curve and the bottleneck rate; `rows` has columns (shape, N, simulated X, s.e., MVA X)."""
     import matplotlib.pyplot as plt
 
-    from .mva import mva_closed_serial
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, shape in enumerate(dict.fromkeys(rows[:, 0])):

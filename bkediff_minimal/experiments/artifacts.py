@@ -29,6 +29,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 from filelock import FileLock
 
+from ..errors import InputFileError
 from ..paths import artifact_root
 from .provenance import fingerprint_of
 
@@ -40,8 +41,6 @@ class CorruptFileError(ValueError):
 def read_json_file(path: str | os.PathLike, expected: str = "a JSON file written by this package") -> Any:
     """The JSON in `path` (a record, a summary, a unit's results), or a one-line `InputFileError` that names the
     file: missing, unreadable, or not JSON (truncated). Plain data only: nothing in it is imported or run."""
-    from ..errors import InputFileError
-
     path = Path(path)
     try:
         return json.loads(path.read_text())
@@ -57,8 +56,6 @@ def read_json_file(path: str | os.PathLike, expected: str = "a JSON file written
 def read_arrays(path: str | os.PathLike, expected: str = "an .npz of arrays written by this package") -> dict:
     """Every array of the .npz `path`, read now (``allow_pickle=False``: an object array, which could carry
     code, is refused), or a one-line `InputFileError` naming the file (missing, truncated, random bytes)."""
-    from ..errors import InputFileError
-
     path = Path(path)
     if not path.is_file():
         raise InputFileError("file not found", "file", str(path), expected)

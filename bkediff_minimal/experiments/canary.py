@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from ..paths import repo_root, results_root
-from .artifacts import read_arrays, read_json_file
+from .artifacts import cached, read_arrays, read_json_file
 from .machine import ISA_SETTINGS, describe, machine_description, same_arithmetic
 from .provenance import SourceTree, changed_modules, current_tree
 
@@ -453,8 +453,6 @@ def main(record_name: str | None = None, tree: str | None = None, note: str = ""
 
 def check_cached(name: str, run: bool = True) -> dict:
     """`check` once per (today's fingerprint, recorded canary): a book build pays for each canary at most once."""
-    from .artifacts import cached
-
     rec = read_record(name)
     if rec is None or not run:
         return check(name, run=False)

@@ -8,7 +8,9 @@ Each chapter of the book starts with::
 `chapter_setup` prints the profile the chapter runs in and where it comes from (``BKEDIFF_PROFILE`` when the
 kernel started, or the ``profile=`` argument), how to change it, and the chapter's wall time in the ``ci`` and
 ``book`` profiles as measured by ``benchmarks/chapter_times.py`` and recorded in ``results/chapter_times.json``
-(with the machine, date and commit of each measurement). A chapter without a measurement says so.
+(with the machine, date and commit of each measurement). A chapter without a measurement says so. A reader sees
+one line of it (`chapter_line`: profile, seeds, machine, time); in a notebook the rest is folded under that line
+(an HTML ``<details>``), elsewhere it is printed below it.
 
 ``profile="ci"`` (or any profile name) sets ``BKEDIFF_PROFILE`` in this kernel, so every later cell of the chapter
 uses it (every config reads the variable when it is built); ``profile=None`` restores the value the kernel was
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -29,6 +32,7 @@ from typing import Any
 
 from ..paths import repo_root, results_root
 from .config import DEFAULT_PROFILE, PROFILES, current_profile
+from .machine import machine_description
 
 TIMED_PROFILES = ("ci", "book")
 TIMES_FILE = "chapter_times.json"
@@ -151,7 +155,10 @@ def times_table(times: dict[str, Any] | None = None, chapters: list[str] | None 
 
 
 def chapter_setup(chapter: str, profile: str | None = None, *, quiet: bool = False) -> str:
-    """Set this kernel's profile for the chapter, print the chapter's header, and return the profile.
+    """Set this kernel's profile for the chapter, show the chapter's header, and return the profile.
+
+    The header shows as one line (`chapter_line`) with the rest (`chapter_header`) folded under it in a notebook,
+    printed under it elsewhere.
 
     `profile=None` keeps (or restores) ``BKEDIFF_PROFILE`` as the kernel was started with it (default ``book``);
     a profile name sets ``BKEDIFF_PROFILE`` in this kernel, so every config built afterwards uses it.
@@ -170,8 +177,58 @@ def chapter_setup(chapter: str, profile: str | None = None, *, quiet: bool = Fal
                   else f"the default, {DEFAULT_PROFILE!r}: BKEDIFF_PROFILE is not set")
     name = current_profile()
     if not quiet:
-        print(chapter_header(chapter, name, source))
+        _show_setup(chapter_line(chapter, name), chapter_header(chapter, name, source))
     return name
+
+
+def short_machine(cpu: str | None, cores: int | None = None) -> str:
+    """``Intel Xeon, 2 cores`` for ``Intel(R) Xeon(R) Processor`` on 2 cores: the CPU model without trademarks,
+    core counts, clock and the words "CPU"/"Processor"."""
+    name = re.sub(r"\((R|TM|r|tm)\)|\bCPU\b|\bProcessor\b|\b\d+-Core\b|@.*$", " ", cpu or "") if cpu else ""
+    name = " ".join(name.split()) or "unknown CPU"
+    return f"{name}, {cores} cores" if cores else name
+
+
+def chapter_line(chapter: str, profile: str, times: dict[str, Any] | None = None) -> str:
+    """The one line `chapter_setup` shows (`chapter_header` folded under it, with where the profile comes from and
+    how to change it): the profile, the seeds, this machine, and the chapter's recorded time in this profile (with
+    the machine that measured it where that is another). About 80 characters: one line of the book's main column at
+    1280 px."""
+    times = load_times() if times is None else times
+    entry = times.get("chapters", {}).get(chapter, {}).get(profile)
+    info = machine_description()
+    here = short_machine(info.get("cpu"), info.get("cores"))
+    if entry is None or entry.get("seconds") is None:
+        when = "time not measured yet" if profile in TIMED_PROFILES else f"time not measured in {profile}"
+    else:
+        when = f"about {format_duration(entry['seconds'])}"
+        rec = entry.get("machine") or {}
+        cores = rec.get("cores") if rec.get("cores") != info.get("cores") else None
+        if rec.get("cpu") != info.get("cpu"):
+            when += f" (timed on {short_machine(rec.get('cpu'), cores)})"
+        elif cores:
+            when += f" (timed on {cores} cores)"
+    return f"Profile {profile} · fixed seeds · {here} · {when}"
+
+
+def _show_setup(line: str, details: str) -> None:
+    """In a notebook kernel (JupyterLab, the book's execution): one output whose HTML is `line` with `details`
+    folded under it (a ``<details>`` element; plain text frontends get both). Elsewhere: both, printed."""
+    try:
+        from IPython import get_ipython
+    except ImportError:
+        get_ipython = None  # noqa: N806
+    shell = get_ipython() if get_ipython is not None else None
+    if shell is None or getattr(shell, "kernel", None) is None:
+        print(line, details, sep="\n")
+        return
+    from html import escape
+
+    from IPython.display import display
+
+    html = (f'<details class="bkediff-chapter-setup"><summary style="font-size: 0.9em">{escape(line)}</summary>'
+            f'<pre style="white-space: pre-wrap; margin: 0.3em 0 0 1.2em">{escape(details)}</pre></details>')
+    display({"text/plain": f"{line}\n{details}", "text/html": html}, raw=True)
 
 
 # ------------------------------------------------------------------------------------------------ the chapters

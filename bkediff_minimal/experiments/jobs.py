@@ -12,6 +12,7 @@ from typing import Callable, Iterable, TypeVar
 from filelock import FileLock, Timeout
 
 LOCK_NAME = "claim.lock"
+#: The type of a work item (whatever the caller's items are).
 Item = TypeVar("Item")
 
 

@@ -58,6 +58,7 @@ def write_provenance(experiment: str, config: Any, produced_by: Iterable[Any], w
 
 
 def read_provenance(experiment: str) -> dict | None:
+    """The recorded ``provenance.json`` of `experiment` (its results folder), or None where there is none."""
     path = results_root() / experiment / "provenance.json"
     return json.loads(path.read_text()) if path.exists() else None
 

@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import argparse
 
+from ..errors import check_int, check_numbers
+from .dispatch import MAX_HORIZON, MAX_NODES, envelope, safe_fraction
+
 
 def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizon", type=float, nargs="+", default=[0.0, 8.0, 16.0, 32.0],
@@ -12,9 +15,6 @@ def _args(p: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..errors import check_int, check_numbers
-    from .dispatch import MAX_HORIZON, MAX_NODES, envelope, safe_fraction
-
     horizons = check_numbers("--horizon", args.horizon, 0.0, MAX_HORIZON)
     n = check_int("--n", args.n, 3, MAX_NODES)
     sol = envelope(sorted(horizons), dynamics=args.dynamics, n=n)
@@ -22,6 +22,3 @@ def _run(args: argparse.Namespace) -> int:
         print(f"T = {T:6.2f}  safe fraction = {100 * safe_fraction(v):6.2f}%")
     print(f"{args.n} x {args.n} grid, {sol.n_steps} steps, {sol.wall_s:.3f} s")
     return 0
-
-
-COMMANDS = {"hj-envelope": ("solve the HJ dispatch envelope, print the safe fraction", _args, _run)}

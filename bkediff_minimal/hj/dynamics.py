@@ -1,6 +1,6 @@
 """Dynamics with a finite control set and their Hamiltonian.
 
-For x' = f(x, u), u in a finite set U = {u_1, ..., u_m}, the Hamiltonian of the level-set equation is
+For x' = f(x, u), u in a finite set U = {u_1, ..., u_m}, the Hamiltonian of the level-set equation is::
 
     H(x, p) = max_{u in U} p . f(x, u)      (control_mode "max": the control keeps the state *out* of a set,
                                               the avoid / safety problem of Mitchell, Bayen and Tomlin 2005)
@@ -57,7 +57,7 @@ class FiniteControlDynamics:
         return h.max(0) if self.control_mode == "max" else h.min(0)
 
     def max_speed(self, velocities: np.ndarray, spacing) -> float:
-        """max over nodes of sum_i max_u |f_i| / dx_i: the rate in the CFL condition dt * rate <= cfl."""
+        """``max over nodes of sum_i max_u |f_i| / dx_i``: the rate in the CFL condition dt * rate <= cfl."""
         per_axis = np.abs(velocities).max(0)  # (ndim, *shape)
         rate = sum(per_axis[i] / dx for i, dx in enumerate(spacing))
         return float(np.max(rate))

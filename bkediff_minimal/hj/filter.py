@@ -2,7 +2,7 @@
 
 Given the avoid tube V(., T) (`bkediff_minimal.hj.solver`, tube mode, H = max_u grad V . f), the filter keeps a
 nominal decision u_nom while the state is comfortably inside the envelope and overrides it only near or beyond
-its edge (Mitchell, Bayen and Tomlin 2005; the "least-restrictive" law of safety filters):
+its edge (Mitchell, Bayen and Tomlin 2005; the "least-restrictive" law of safety filters)::
 
     u(x) = u_nom                                 if V(x) > margin
     u(x) = argmax_{u in U} grad V(x) . f(x, u)   otherwise (ties go to u_nom, so the filter changes nothing

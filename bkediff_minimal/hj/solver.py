@@ -16,11 +16,11 @@ Spatial schemes (Osher and Fedkiw 2003, ch. 5; Osher and Shu 1991):
   sum_i max(f_i, 0) D_i^+ V + min(f_i, 0) D_i^- V; the numerical Hamiltonian is the max (or min) over the
   candidates. A max/min of monotone fluxes is monotone, hence convergent to the viscosity solution.
 * ``"lax_friedrichs"``: H at the central derivative plus the dissipation sum_i alpha_i (D_i^+ - D_i^-) / 2,
-  alpha_i = max |f_i| (global LF; monotone under the CFL condition, more diffusive than upwind).
+  ``alpha_i = max |f_i|`` (global LF; monotone under the CFL condition, more diffusive than upwind).
 
 ``order=1`` uses one-sided differences D^+-; ``order=2`` the ENO2 corrections (the smaller in magnitude of two
 second differences, `minmod`), second-order accurate where V is smooth. Time stepping: TVD Runge-Kutta of order
-`rk` in {1, 2, 3} (Shu and Osher 1988), with the CFL-limited step dt = cfl / max_x sum_i max_u |f_i| / dx_i.
+`rk` in {1, 2, 3} (Shu and Osher 1988), with the CFL-limited step ``dt = cfl / max_x sum_i max_u |f_i| / dx_i``.
 """
 from __future__ import annotations
 

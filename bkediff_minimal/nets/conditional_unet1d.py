@@ -90,12 +90,20 @@ class ConditionalUnet1D(nn.Module):
 
     Parameters
     ----------
-    input_dim : action channels C.
-    global_cond_dim : size G of the global condition (flattened observations); 0 for an unconditional model.
-    diffusion_step_embed_dim : width of the step embedding (Diffusion Policy: 256 by default, 128 in its configs).
-    down_dims : channels per U-Net level (default (256, 512, 1024)); T must be divisible by 2^(levels-1).
-    kernel_size : temporal kernel (5), n_groups : GroupNorm groups (8).
-    cond_predict_scale : FiLM with scale and bias (True, as Diffusion Policy's configs) or bias only.
+    input_dim
+        action channels C.
+    global_cond_dim
+        size G of the global condition (flattened observations); 0 for an unconditional model.
+    diffusion_step_embed_dim
+        width of the step embedding (Diffusion Policy: 256 by default, 128 in its configs).
+    down_dims
+        channels per U-Net level (default (256, 512, 1024)); T must be divisible by 2^(levels-1).
+    kernel_size
+        temporal kernel (5).
+    n_groups
+        GroupNorm groups (8).
+    cond_predict_scale
+        FiLM with scale and bias (True, as Diffusion Policy's configs) or bias only.
     """
 
     def __init__(self, input_dim: int, global_cond_dim: int = 0, diffusion_step_embed_dim: int = 256,

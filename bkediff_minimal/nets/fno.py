@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..spectra import quadrature_weights
 from .conditional_unet1d import SinusoidalPosEmb
 
 
@@ -45,8 +46,6 @@ def cosine_basis(t, modes: int, dtype: torch.dtype = torch.float32, device=None)
     """(synthesis, analysis) matrices of the cosine basis on the grid `t` of [0, 1]: ``phi`` (n, m) with
     phi[i, k] = phi_k(t_i), and ``phi.T * w`` (m, n), so that ``analysis @ f`` are the L^2 coefficients of f by
     the trapezoid rule. m = min(modes, n - 1): the grid's Nyquist mode and above are left out."""
-    from ..spectra import quadrature_weights
-
     t = np.asarray(t, dtype=np.float64)
     if t.ndim != 1 or t.size < 2 or np.any(np.diff(t) <= 0):
         raise ValueError(f"the grid must be a strictly increasing 1-D array with >= 2 points, got shape {t.shape}")

@@ -15,12 +15,18 @@ class LSTMForecaster(nn.Module):
 
     Parameters
     ----------
-    input_dim : channels of the past window (6 queues).
-    hidden : LSTM hidden size.
-    horizon : number of future steps predicted (16).
-    output_dim : channels of the forecast (default: input_dim).
-    num_layers : stacked LSTM layers.
-    dropout : dropout between LSTM layers (only used when num_layers > 1).
+    input_dim
+        channels of the past window (6 queues).
+    hidden
+        LSTM hidden size.
+    horizon
+        number of future steps predicted (16).
+    output_dim
+        channels of the forecast (default: input_dim).
+    num_layers
+        stacked LSTM layers.
+    dropout
+        dropout between LSTM layers (only used when num_layers > 1).
     """
 
     def __init__(self, input_dim: int, hidden: int = 128, horizon: int = 16, output_dim: int | None = None,

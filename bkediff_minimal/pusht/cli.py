@@ -10,8 +10,12 @@ import json
 import os
 
 from ..errors import UserError, check_int, check_output_path
-from ..paths import repo_root
-from .cli_checks import MAX_EPISODES, MAX_STEPS, MAX_WORKERS, PROFILES, check_eval_args
+from ..experiments.config import current_profile
+from ..paths import repo_root, results_root
+from . import dataset, protocol
+from .cli_checks import MAX_EPISODES, MAX_STEPS, MAX_WORKERS, PROFILES, check_eval_args, check_policy_file
+from .error_analysis import SwitchStudyConfig, record_switch_study, switch_study, switch_table
+from .evaluate import EVAL_SEED_START, PushTEvalConfig, RandomPolicy, evaluate, expert_factory
 
 
 def _dataset_args(p: argparse.ArgumentParser) -> None:
@@ -26,8 +30,6 @@ def _dataset_args(p: argparse.ArgumentParser) -> None:
 
 
 def _dataset_run(args: argparse.Namespace) -> int:
-    from . import dataset
-
     n = check_int("--episodes", args.episodes, 1, MAX_EPISODES)
     steps = check_int("--max-steps", args.max_steps, 1, MAX_STEPS)
     workers = check_int("--workers", args.workers, 1, MAX_WORKERS)
@@ -53,7 +55,6 @@ def _eval_args(p: argparse.ArgumentParser) -> None:
 
 def _eval_run(args: argparse.Namespace) -> int:
     n, steps, workers, seed = check_eval_args(args)
-    from .evaluate import EVAL_SEED_START, PushTEvalConfig, RandomPolicy, evaluate, expert_factory
 
     cfg = PushTEvalConfig(n_episodes=n, max_steps=steps, n_workers=workers,
                           seed_start=EVAL_SEED_START if seed is None else seed)
@@ -64,18 +65,6 @@ def _eval_run(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {
-    "pusht-dataset": ("generate the PushT expert demonstrations (parallel)", _dataset_args, _dataset_run),
-    "pusht-evaluate": ("score the PushT expert or a random policy on the evaluation seeds", _eval_args, _eval_run),
-}
-
-try:  # the policy commands (pusht-train, pusht-policy-eval) live with the policy code
-    from .policy_cli import COMMANDS as _POLICY_COMMANDS
-except ModuleNotFoundError as e:  # policy code absent from this copy
-    if not (e.name or "").startswith("bkediff_minimal"):
-        raise
-    _POLICY_COMMANDS = {}
-COMMANDS.update(_POLICY_COMMANDS)
 
 
 def _switch_args(p: argparse.ArgumentParser) -> None:
@@ -85,10 +74,6 @@ def _switch_args(p: argparse.ArgumentParser) -> None:
 
 
 def _switch_run(args: argparse.Namespace) -> int:
-    from ..paths import results_root
-    from .cli_checks import check_policy_file
-    from .error_analysis import SwitchStudyConfig, record_switch_study, switch_study, switch_table
-
     cfg = SwitchStudyConfig.for_profile(args.profile)
     wdir = results_root() / "pusht" / "weights"
     for arm in (cfg.arm_a, cfg.arm_b):  # both shipped policies readable before the first episode
@@ -105,8 +90,6 @@ def _switch_run(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS["pusht-switch"] = ("closed-loop scores of samplers that switch denoisers between diffusion steps",
-                            _switch_args, _switch_run)
 
 
 def _protocol_args(p: argparse.ArgumentParser) -> None:
@@ -121,9 +104,6 @@ def _protocol_args(p: argparse.ArgumentParser) -> None:
 
 def _protocol_run(args: argparse.Namespace) -> int:
     import dataclasses
-
-    from ..experiments.config import current_profile
-    from . import protocol
 
     profile = args.profile or current_profile()
     cfg = protocol.ProtocolConfig.for_profile(profile)
@@ -154,5 +134,3 @@ def _protocol_run(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS["pusht-protocol"] = ("score the shipped PushT policies on many episodes under both seed conventions, "
-                              "with bootstrap intervals", _protocol_args, _protocol_run)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..errors import InputFileError, check_input_file, check_int
+from .policy import DiffusionPolicy
 
 MAX_EPISODES = 100_000
 MAX_STEPS = 100_000
@@ -27,7 +28,6 @@ def check_policy_file(name: str, path):
     """The `PolicySpec` stored in the policy file at `path`, or `InputFileError` naming `name` (missing,
     truncated, random bytes, another kind of file)."""
     check_input_file(name, path, POLICY_FILE)
-    from .policy import DiffusionPolicy
 
     try:
         return DiffusionPolicy.read_spec(path)

@@ -32,14 +32,16 @@ import numpy as np
 import pymunk
 
 from ..errors import UserError
+from .camera import frame
 from .geometry import AGENT_RADIUS, BAR, GOAL_POSE, STEM, SUCCESS_THRESHOLD, coverage as _coverage, reward_from_coverage
 from .kinds import ENV_OBS_TYPE
+from .render import render_state
 from .starts import SEED_CONVENTIONS, sample_initial_state, sample_initial_state_gym  # noqa: F401 (re-exported)
 
-K_P = 100.0
-K_V = 20.0
-SIM_HZ = 100
-CONTROL_HZ = 10
+K_P = 100.0  #: the PD controller's gain on the agent's position error
+K_V = 20.0  #: the PD controller's gain on the agent's velocity
+SIM_HZ = 100  #: physics steps per second
+CONTROL_HZ = 10  #: actions per second
 DT = 1.0 / SIM_HZ
 SUBSTEPS = SIM_HZ // CONTROL_HZ
 OBS_DIM = 5
@@ -207,8 +209,6 @@ class PushTEnv:
 
     def render(self, size: int | None = None, draw_action: bool = True) -> np.ndarray:
         """An RGB frame (size x size x 3, uint8) of the current state, for people."""
-        from .render import render_state
-
         return render_state(self.state(), size=size or self.render_size,
                             action=self.last_action if draw_action else None)
 
@@ -238,7 +238,6 @@ class PushTEnv:
     def _obs(self):
         if self.obs_type == "state":
             return self.state()
-        from .camera import frame  # pygame and OpenCV load only for image observations
 
         img = frame(self.sim, size=self.observation_size)
         if self.obs_type == "pixels":

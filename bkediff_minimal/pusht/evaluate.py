@@ -43,6 +43,7 @@ from ..errors import UserError, check_int
 from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
 from .env import ENVIRONMENTS, SEED_CONVENTIONS, make_env
+from .expert import PushTExpert
 from .kinds import stack_history
 
 
@@ -399,6 +400,4 @@ class RandomPolicy:
 
 def expert_factory():
     """Picklable factory of the scripted expert (for `evaluate`)."""
-    from .expert import PushTExpert
-
     return PushTExpert()

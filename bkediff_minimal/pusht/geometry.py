@@ -24,15 +24,16 @@ BAR = np.array([(-60.0, 30.0), (60.0, 30.0), (60.0, 0.0), (-60.0, 0.0)])  # vert
 STEM = np.array([(-15.0, 30.0), (-15.0, 120.0), (15.0, 120.0), (15.0, 30.0)])
 T_PIECES = (BAR, STEM)
 T_AREA = 120.0 * 30.0 + 30.0 * 90.0  # 6300 px^2
-GOAL_POSE = np.array([256.0, 256.0, math.pi / 4])
-SUCCESS_THRESHOLD = 0.95
+GOAL_POSE = np.array([256.0, 256.0, math.pi / 4])  #: the pose (x, y, angle) the block must be pushed to
+SUCCESS_THRESHOLD = 0.95  #: the coverage of the goal at which an episode succeeds
 AGENT_RADIUS = 15.0
 WORKSPACE = 512.0
-# Centre of mass of the block in its local frame: the reference sets it to the mean of the two pieces' centroids.
+#: Centre of mass of the block in its local frame; the reference sets it to the mean of the two pieces' centroids.
 BLOCK_COG = (BAR.mean(axis=0) + STEM.mean(axis=0)) / 2  # (0, 45)
 
 
 def rotation(theta: float) -> np.ndarray:
+    """The 2 x 2 matrix of the rotation by `theta` (radians, counter-clockwise)."""
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, -s], [s, c]])
 

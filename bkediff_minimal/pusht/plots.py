@@ -10,11 +10,12 @@ from __future__ import annotations
 import numpy as np
 
 from .arms import BASELINE, colour as _color
+from .geometry import GOAL_POSE, SUCCESS_THRESHOLD, coverage, reward_from_coverage
+from .protocol import CONVENTION_NAMES, alpha_family
+from .study_report import arm_order
 
 
 def _arms(study: dict) -> list[str]:
-    from .study_report import arm_order
-
     return arm_order(u["arm"] for u in study["units"])
 
 
@@ -308,8 +309,6 @@ def start_states(env, seeds, title="Start states of the first evaluation seeds (
 def success_tolerance(max_shift: float = 20.0, n: int = 81) -> dict:
     """Coverage of the goal T against a shift in x (px) and a rotation (degrees) of the block away from the goal,
     and the first pose error at which the coverage is no longer above the success threshold."""
-    from .geometry import GOAL_POSE, SUCCESS_THRESHOLD, coverage
-
     shift = np.linspace(0.0, max_shift, n)
     deg = shift / 2
     cov_x = np.array([coverage(GOAL_POSE + [d, 0, 0]) for d in shift])
@@ -324,7 +323,6 @@ def reward_and_tolerance(tol: dict):
     `success_tolerance`), with the success threshold dashed."""
     import matplotlib.pyplot as plt
 
-    from .geometry import SUCCESS_THRESHOLD, reward_from_coverage
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.2))
     c = np.linspace(0, 1, 101)
@@ -354,7 +352,6 @@ def demonstrations_figure(episodes: list[dict]):
     start positions of block and agent, start block angles."""
     import matplotlib.pyplot as plt
 
-    from .geometry import SUCCESS_THRESHOLD
 
     lengths = np.array([len(e["actions"]) for e in episodes])
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.2))
@@ -423,7 +420,6 @@ def protocol_score_vs_alpha(rows: list[dict], conventions, reference: str = BASE
     two-level 95% interval, one line per seed convention; the `reference` arm's pooled interval as a band."""
     import matplotlib.pyplot as plt
 
-    from .protocol import CONVENTION_NAMES, alpha_family
 
     if ax is None:
         fig, ax = plt.subplots(figsize=(6.2, 3.4))

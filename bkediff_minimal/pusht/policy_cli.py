@@ -6,7 +6,8 @@
 `pusht-train` prints its config, shows a progress bar, checkpoints into ``<out>.work/`` and, run again with the same
 arguments after an interruption, resumes from the checkpoint; at the end it writes the EMA policy to `--out` and
 the per-epoch history to ``<out>.history.json``. Load the policy with
-``bkediff_minimal.pusht.policy.DiffusionPolicy.load(path)``. (`COMMANDS` is merged into ``pusht/cli.py``.)
+``bkediff_minimal.pusht.policy.DiffusionPolicy.load(path)``. (The commands are declared in
+`bkediff_minimal.cli.COMMANDS`.)
 
 Every argument, the dataset and the output paths are checked before training starts. A run stopped early
 (``--stop-after``, ``--max-minutes``) keeps its checkpoint, writes nothing to `--out` and exits 3, unless
@@ -21,9 +22,27 @@ import shutil
 from pathlib import Path
 
 from ..errors import IncompleteRun, InputFileError, UserError, check_int, check_number, check_output_path
+from ..experiments import distributed
+from ..experiments.artifacts import atomic_write_text
+from ..experiments.config import current_profile
 from .arms import BASELINE, parse_arm
 from .cli_checks import PROFILES, check_eval_args, check_policy_file
+from .evaluate import EVAL_SEED_START, PushTEvalConfig, evaluate
 from .kinds import ENCODERS, OBSERVATIONS
+from .policy import policy_factory
+from .study import (
+    PushTStudyConfig,
+    parse_unit,
+    placement,
+    plan_status,
+    run_plan,
+    run_plan_across,
+    run_unit,
+    study_root,
+    unit_name,
+)
+from .study_record import compare_recorded, format_comparison, record
+from .train import PolicyTrainConfig, load_demonstrations, split_episodes, train_policy
 
 MAX_TRAIN_STEPS = 10_000_000
 SEED_MAX = 2**31 - 1
@@ -104,8 +123,6 @@ def _check_train_args(args: argparse.Namespace) -> dict:
 
 
 def _load_dataset(path: str | None) -> dict:
-    from .train import load_demonstrations
-
     try:
         return load_demonstrations(path)
     except InputFileError as e:
@@ -134,7 +151,6 @@ def _train_run(args: argparse.Namespace) -> int:
     check_output_path("--workdir", work, directory=True)
     _check_arm(args.arm, overrides.get("alpha", 0.5))
 
-    from .train import PolicyTrainConfig, split_episodes
 
     cfg = PolicyTrainConfig.for_profile(args.profile, **overrides)
     data = _load_dataset(cfg.dataset)
@@ -152,12 +168,8 @@ def _train_run(args: argparse.Namespace) -> int:
 
     import torch
 
-    from ..experiments.artifacts import atomic_write_text
-    from .train import train_policy
-
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    from ..experiments import distributed
 
     try:  # one process, or one rank of a torchrun job (data parallel; experiments.distributed)
         ctx = distributed.init(args.device)
@@ -248,9 +260,6 @@ def _eval_run(args: argparse.Namespace) -> int:
         print(f"warning: {args.policy} is a partly trained policy (step {p.get('step')} of {p.get('steps')})",
               file=sys.stderr, flush=True)
 
-    from .evaluate import EVAL_SEED_START, PushTEvalConfig, evaluate
-    from .policy import policy_factory
-
     factory = policy_factory(args.policy, sampler=args.sampler, num_inference_steps=args.inference_steps,
                              ddim_eta=args.ddim_eta)
     cfg = PushTEvalConfig(n_episodes=n, max_steps=steps, n_workers=workers,
@@ -264,16 +273,10 @@ def _eval_run(args: argparse.Namespace) -> int:
     summary["max_reward"] = [round(float(x), 4) for x in res["max_reward"]]
     print(json.dumps(summary, indent=1))
     if out is not None:
-        from ..experiments.artifacts import atomic_write_text
-
         atomic_write_text(out, json.dumps(summary, indent=1))
     return 0
 
 
-COMMANDS = {
-    "pusht-train": ("train a PushT diffusion policy arm (resumable)", _train_args, _train_run),
-    "pusht-policy-eval": ("score a trained PushT diffusion policy on the evaluation seeds", _eval_args, _eval_run),
-}
 
 
 def _study_args(p: argparse.ArgumentParser) -> None:
@@ -310,7 +313,6 @@ def _plan_subset(cfg, units: str):
     """`cfg` with its plan cut to `units` (comma-separated <arm>:<seed>, each a unit of the plan, in plan order)."""
     import dataclasses
 
-    from .study import parse_unit
 
     want = [u.strip() for u in units.split(",") if u.strip()]
     plan = {parse_unit(u): u for u in cfg.plan}
@@ -332,9 +334,6 @@ def _study_unit(cfg, root: Path, args: argparse.Namespace) -> int:
     """One unit (``--unit``), in one process or as one rank of a torchrun job (`study.run_plan_across`)."""
     import torch
 
-    from ..experiments import distributed
-    from .study import parse_unit, run_unit, unit_name
-
     try:
         arm, seed = parse_unit(args.unit)
     except ValueError as e:
@@ -355,19 +354,13 @@ def _study_run(args: argparse.Namespace) -> int:
     if args.max_minutes is not None:
         check_number("--max-minutes", args.max_minutes, 0.0, 1e7, lo_open=True)
 
-    from ..experiments.config import current_profile
-    from .study import PushTStudyConfig, plan_status, run_plan, study_root
-
     profile = args.profile or current_profile()
     cfg = PushTStudyConfig.for_profile(profile, **({"obs": "image"} if args.obs == "image" else {}))
     root = Path(args.root) if args.root else study_root(profile, cfg.obs)
     work_cfg = cfg if args.units is None else _plan_subset(cfg, args.units)
     if args.compare_recorded:
-        from .study_record import compare_recorded, format_comparison
-
         if not root.is_dir():  # a mistyped folder must not pass a reproduction check
             raise UserError("no such work folder", "--root", str(root), "the folder a pusht-study run trained in")
-        from .study import parse_unit, unit_name
 
         if not any((root / unit_name(*parse_unit(u))).is_dir() for u in cfg.plan):  # before reading the record
             raise UserError("no unit of the recorded study was trained in this folder, so nothing was compared",
@@ -383,8 +376,6 @@ def _study_run(args: argparse.Namespace) -> int:
             print(f"{row['unit']:24s} {row['state']:8s} {'' if row['step'] is None else 'step ' + str(row['step'])}")
         return 0
     if args.record:
-        from .study_record import record
-
         print(record(cfg, root, profile))
         return 0
     check_output_path("--root", root, directory=True)
@@ -401,7 +392,6 @@ def _study_run(args: argparse.Namespace) -> int:
     if work_cfg is not cfg:
         print(f"units of this call: {', '.join(work_cfg.plan)}")
     print(f"work folder: {root} (rerun the same command to resume; --status shows progress)", flush=True)
-    from .study import placement, run_plan_across
 
     max_wall_s = None if args.max_minutes is None else 60 * args.max_minutes
     workers = [None] if args.device is not None else placement(args.placement, gpus, args.jobs)
@@ -428,11 +418,7 @@ def _study_run(args: argparse.Namespace) -> int:
             print(f"worker exit codes {codes}")
             return max(codes)
     if not args.no_record and all(r["state"] == "done" for r in plan_status(cfg, root)):
-        from .study_record import record
-
         print(record(cfg, root, profile))
     return 0
 
 
-COMMANDS["pusht-study"] = ("train, evaluate and diagnose every arm and seed of the PushT study (resumable; "
-                           "--status, --record)", _study_args, _study_run)

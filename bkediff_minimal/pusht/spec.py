@@ -22,21 +22,30 @@ PREDICTIONS = ("eta", "xi")  # what the network outputs: the (colored) noise its
 class PolicySpec:
     """What a trained policy needs besides its weights (saved with them as JSON).
 
-    noise : 'white' (standard DDPM) or 'colored' (Matérn-nu over the pred_horizon chunk on t_i = i/(t_p-1), with
+    Parameters
+    ----------
+    noise
+        'white' (standard DDPM) or 'colored' (Matérn-nu over the pred_horizon chunk on t_i = i/(t_p-1), with
         `length_scale` and `variance`; the reverse sampler uses the same noise).
-    down_dims, diffusion_step_embed_dim, kernel_size : the ConditionalUnet1D.
-    num_train_timesteps : the squaredcos_cap_v2 schedule length (100, as DP).
-    sampler : 'ddpm' (all training steps) or 'ddim' with `num_inference_steps` and `ddim_eta` (0: deterministic,
+    down_dims, diffusion_step_embed_dim, kernel_size
+        the ConditionalUnet1D.
+    num_train_timesteps
+        the squaredcos_cap_v2 schedule length (100, as DP).
+    sampler
+        'ddpm' (all training steps) or 'ddim' with `num_inference_steps` and `ddim_eta` (0: deterministic,
         the reverse noise enters only through x_T; 1: DDPM's posterior variance on the strided steps, a stochastic
         sampler that draws the arm's reverse noise at every step, substitution III at a tenth of DDPM's cost).
-    clip_sample : x0_hat is clipped to [-clip_sample, clip_sample] in every reverse step (DP: 1.0; 0: not clipped).
-    prediction : 'eta' (default, the paper's literal parameterization: the network outputs the noise eta_hat) or
+    clip_sample
+        x0_hat is clipped to [-clip_sample, clip_sample] in every reverse step (DP: 1.0; 0: not clipped).
+    prediction
+        'eta' (default, the paper's literal parameterization: the network outputs the noise eta_hat) or
         'xi' (the network outputs a white xi_hat and eta_hat = L xi_hat, a fixed linear output layer). By the
         whitening identity ||L^{-1}(eta_hat - eta)||^2 = ||xi_hat - xi||^2 (eta = L xi), the Cameron-Martin loss
         of the 'xi' parameterization is the plain MSE on xi: the same minimiser, but the output-space Hessian is
         the identity instead of C^{-1} (condition number 1 instead of lambda_max / lambda_min ~ 1,700 for
         t_p = 16, l = 0.3). With white noise both are the same model.
-    obs : what the policy observes (`pusht.observations`): 'state' (the 5 numbers; the default) or 'image'
+    obs
+        what the policy observes (`pusht.observations`): 'state' (the 5 numbers; the default) or 'image'
         (image_size x image_size RGB frames of gym-pusht's camera and the agent's position, the paper's setting).
         An image policy encodes each frame with `encoder` ('small-cnn' or 'resnet18', `nets.vision`) to
         `feature_dim` features, centre-cropped to `crop_size` (random crops in training), trained end to end.

@@ -37,10 +37,15 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from ..experiments.artifacts import atomic_write_text, read_json_file, source_hash
+from ..experiments import distributed
+from ..experiments.artifacts import atomic_write_text, cached, read_json_file, source_hash
 from ..experiments.flops import count_flops, matmul_peak_gflops
 from ..experiments.jobs import is_claimed, run_claimed
+from . import diagnostics
 from .arms import MIXED_ALPHAS
+from .evaluate import PushTEvalConfig, evaluate
+from .observations import FrameHistory
+from .policy import DiffusionPolicy, policy_factory
 from .study_plan import (
     EXPERIMENT,
     FULL_PLAN,
@@ -51,6 +56,7 @@ from .study_plan import (
     study_root,
     unit_name,
 )
+from .train import load_demonstrations, train_policy
 
 if TYPE_CHECKING:
     from .policy import DiffusionPolicy
@@ -68,7 +74,6 @@ def training_flops_per_sample(policy: DiffusionPolicy, batch: int = 16) -> float
     """FLOPs of one training sample of `policy`, forward and backward (matmuls and convolutions, `count_flops`)."""
     import torch
 
-    from .observations import FrameHistory
 
     spec, model = policy.spec, policy.model
     x = torch.randn(batch, spec.pred_horizon, 2)
@@ -110,9 +115,6 @@ def _train_stage(cfg: PushTStudyConfig, arm: str, seed: int, work: Path, data, l
                  device=None) -> dict | None:
     import torch
 
-    from ..experiments import distributed
-    from .train import train_policy
-
     ctx = distributed.setup(device)
     tcfg = cfg.train_config(arm, seed)
     path = work / "train.json"
@@ -138,9 +140,6 @@ def _train_stage(cfg: PushTStudyConfig, arm: str, seed: int, work: Path, data, l
 
 
 def _eval_stage(cfg: PushTStudyConfig, work: Path, sampler: str) -> dict:
-    from .evaluate import PushTEvalConfig, evaluate
-    from .policy import policy_factory
-
     js, npz = work / f"eval_{sampler}.json", work / f"eval_{sampler}.npz"
     if js.exists() and npz.exists():
         return json.loads(js.read_text())
@@ -177,9 +176,6 @@ def _stack_ragged(rows: list[np.ndarray]) -> np.ndarray:
 
 
 def _diag_stage(cfg: PushTStudyConfig, work: Path, sampler: str) -> dict:
-    from . import diagnostics
-    from .policy import DiffusionPolicy
-
     js = work / "diag.json"
     if js.exists():
         return json.loads(js.read_text())
@@ -226,8 +222,6 @@ def run_unit(cfg: PushTStudyConfig, arm: str, seed: int, work: str | Path, data:
     trains there (`train.train_policy`); in a process group (torchrun) the training is data parallel and rank 0
     alone evaluates and diagnoses (the other ranks return None after training).
     """
-    from ..experiments import distributed
-
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
     done = work / "done"
@@ -266,9 +260,6 @@ def load_unit(work: str | Path) -> dict:
 def run_unit_cached(cfg: PushTStudyConfig, arm: str, seed: int, show_progress: bool = True) -> dict:
     """`run_unit` through the artifact cache (for the book's live run): key = config, arm, seed, source. One
     process only (under torchrun: `run_unit`)."""
-    from ..experiments import distributed
-    from ..experiments.artifacts import cached
-
     if distributed.current().distributed:  # the cache's lock would hold the other ranks outside the collectives
         raise RuntimeError("run_unit_cached runs in one process; under torchrun call run_unit")
 
@@ -290,8 +281,6 @@ def run_plan(cfg: PushTStudyConfig, root: str | Path, log: Callable[[str], None]
     Returns the number of units this call finished. `max_wall_s` bounds the whole call (training checkpoints).
     `device`: where the units train (None: the CPU).
     """
-    from .train import load_demonstrations
-
     data = load_demonstrations(cfg.train_config(*parse_unit(cfg.plan[0])).dataset)
 
     def run(u: str, work: Path, left: float | None) -> bool:

@@ -10,8 +10,10 @@ from ..claims import decide
 from ..claims.pusht import P12_HIGH, P12_LOW
 from ..claims.stats import binomial_se, stat
 from .arms import HEADLINE
+from .policy import DiffusionPolicy
 from .protocol import arm_seeds, pooled_difference, recorded_protocol
 from .study_stats import ALPHA_ARMS, CM_ARM, CM_XI_ARM, MSE_ARM, ZERO_ALPHA_ARM, arm_metric, arm_units, failure_auroc
+from .train import PolicyTrainConfig
 
 
 def _seeds_str(study: dict, arms) -> str:
@@ -162,9 +164,6 @@ def claims(study: dict) -> list[dict]:
 
 def _p15_image(study: dict):
     """P15 for a vision study: its units' configuration against the paper's setup."""
-    from .policy import DiffusionPolicy  # torch: only to count the vision policy's U-Net
-    from .train import PolicyTrainConfig
-
     c = arm_units(study, MSE_ARM)[0]["train"]["config"]
     cfg = PolicyTrainConfig(**{k: v for k, v in c.items() if k != "__class__"})
     paper = PolicyTrainConfig.for_profile("paper", obs="image")

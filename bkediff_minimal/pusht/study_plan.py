@@ -23,6 +23,7 @@ from .arms import (
     parse_arm,
     units,
 )
+from .train import PolicyTrainConfig
 
 if TYPE_CHECKING:
     from .train import PolicyTrainConfig
@@ -146,8 +147,6 @@ class PushTStudyConfig(ExperimentConfig):
 
     def train_config(self, arm: str, seed: int) -> PolicyTrainConfig:
         """The training config of unit (arm, seed): `train_profile`'s `PolicyTrainConfig`."""
-        from .train import PolicyTrainConfig  # torch: imported when a unit trains, not with the plan
-
         image = {"obs": "image"} if self.obs == "image" else {}
         return PolicyTrainConfig.for_profile(self.train_profile, arm=arm, seed=seed, **image)
 

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import report
 from .arms import COLORED_CM_XI, WHITE_MSE
+from .study_report import arm_difference, arm_metric, arm_units
 
 
 def markdown(header: list[str], rows: list[list]) -> str:
@@ -22,8 +24,6 @@ def markdown(header: list[str], rows: list[list]) -> str:
 def claims(ids, profile: str | None = None, images: bool = False) -> str:
     """The report's rows for the claim ids `ids` (id, claim, paper, measured, status, note; with `images`, the
     vision study's answer beside the state study's)."""
-    from .. import report
-
     keys = ("id", "claim", "paper", "measured", "status", *(("images",) if images else ()), "note")
     rows = [[r[k] for k in keys] for r in report.claims_table(profile) if r["id"] in set(ids)]
     return markdown(list(keys), rows)
@@ -53,8 +53,6 @@ def jerk(study: dict, arms, arrays: dict) -> str:
 def arm_differences(study: dict, pairs) -> list[dict]:
     """For each (a, b, what) in `pairs` with both arms in the study: the difference of arm mean scores, its
     standard error, and whether it is clear (more than two standard errors)."""
-    from .study_report import arm_difference, arm_units
-
     out = []
     for a, b, what in pairs:
         if arm_units(study, a) and arm_units(study, b):
@@ -67,8 +65,6 @@ def residual_summary(study: dict, alpha_arms: dict, keys,
                      extra_arms=(WHITE_MSE.name, COLORED_CM_XI.name)) -> tuple[str, dict]:
     """Per arm of the alpha sweep (and `extra_arms`): the arm mean of each residual key; returns the Markdown table
     and the stats {key: {alpha: arm_metric}} of the alpha arms."""
-    from .study_report import arm_metric, arm_units
-
     present = [a for a in sorted(alpha_arms) if arm_units(study, alpha_arms[a])]
     stats = {k: {a: arm_metric(study, alpha_arms[a], k) for a in present} for k in keys}
     rows = [[alpha_arms[a], f"{a:g}"] + [f"{stats[k][a]['mean']:.4f}" for k in keys] for a in present]

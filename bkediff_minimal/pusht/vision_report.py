@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from .env import PushTEnv, sample_initial_state_gym
+from .gym_env import GymPushTEnv
 from .study_stats import arm_metric, arm_order, arm_units
 
 
@@ -23,8 +24,6 @@ def camera_pairs(seeds=(0, 1, 2), pushes: int = 6, rng_seed: int = 0) -> list[di
     """For each gym-pusht seed: the start, then `pushes` actions aimed at the block (contact likely), in both
     environments; per seed the last frames ``ours`` and ``gym`` (96 x 96 x 3), the state and ``max_diff`` (levels)
     over every frame of the sequence."""
-    from .gym_env import GymPushTEnv  # the reference package, for this comparison only
-
     rng = np.random.default_rng(rng_seed)
     out = []
     for seed in seeds:
@@ -89,7 +88,7 @@ def format_settings_table(rows: list[dict]) -> str:
 
 
 def camera_figure(pairs: list[dict]):
-    """Rows of (project's frame, gym-pusht's frame, |difference| x 50) for `camera_pairs`."""
+    """Rows of (project's frame, gym-pusht's frame, ``|difference| x 50``) for `camera_pairs`."""
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(len(pairs), 3, figsize=(7.2, 2.5 * len(pairs)), squeeze=False)

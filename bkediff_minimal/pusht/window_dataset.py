@@ -12,16 +12,19 @@ from .windows import gather_windows, window_indices
 class PushTWindowDataset:
     """All (observation history, action chunk) training pairs of a set of episodes, as tensors in memory.
 
-    Parameters
-    ----------
-    states (N, 5), actions (N, 2), episode_ends (E,): the demonstration buffer (DP's replay-buffer layout).
-    episodes : which episodes to use (indices into episode_ends; default all), e.g. a train / validation split.
-    obs_horizon, pred_horizon, action_horizon : 2, 16, 8 as in Diffusion Policy; windows are padded by
-        obs_horizon - 1 before and action_horizon - 1 after each episode.
-
     ``obs`` is (n, obs_horizon, 5) and ``action`` (n, pred_horizon, 2), in env units; `normalized(obs_norm,
     act_norm)` returns the same pairs mapped to [-1, 1]. ``obs_rows`` (n, obs_horizon) are the rows of the
     original buffer that each window observes (for image policies, the frames to gather: `observations`).
+
+    Parameters
+    ----------
+    states, actions, episode_ends
+        the demonstration buffer, shapes (N, 5), (N, 2), (E,) (DP's replay-buffer layout).
+    episodes
+        which episodes to use (indices into episode_ends; default all), e.g. a train / validation split.
+    obs_horizon, pred_horizon, action_horizon
+        2, 16, 8 as in Diffusion Policy; windows are padded by obs_horizon - 1 before and action_horizon - 1
+        after each episode.
     """
 
     def __init__(self, states, actions, episode_ends, episodes=None, obs_horizon: int = 2, pred_horizon: int = 16,

@@ -26,7 +26,8 @@ from .girsanov import girsanov_bound, model_losses
 from .laws import MAIN_TARGET, TARGETS, GPLaw, GPMixture, make_noise
 
 # ------------------------------------------------------------------------------------------ the experiment
-ARMS = {  # name: (forward and reverse noise, loss, what the network outputs)
+#: The arms, name -> (forward and reverse noise, loss, what the network outputs).
+ARMS = {
     "white+MSE": ("white", "mse", "eta"),
     "colored+MSE": ("colored", "mse", "eta"),
     "colored+CM": ("colored", "cm", "eta"),

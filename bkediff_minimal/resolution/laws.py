@@ -29,7 +29,7 @@ def make_noise(kind: str, t_p: int, dtype: torch.dtype = torch.float32) -> Gauss
 class GPLaw:
     """A Gaussian process N(m, Sigma) on [0, 1]: Matérn-nu covariance (length scale, variance) and a mean function
     'zero', 'sine' (m = scale sin(pi t), smooth: in the Cameron-Martin space of the noise) or 'hat'
-    (m = scale (1 - |2t - 1|), a kink: not in it)."""
+    (``m = scale (1 - |2t - 1|)``, a kink: not in it)."""
 
     nu: float = NOISE_NU
     length_scale: float = NOISE_LENGTH_SCALE
@@ -73,6 +73,9 @@ class GPLaw:
         return True, "equivalent (same sigma^2 / l^{2 nu}; mean in the Cameron-Martin space)"
 
 
+#: The target laws, by name.
+#:
+#: :meta hide-value:
 TARGETS: dict[str, GPLaw] = {
     "prior": GPLaw(),
     "matched": GPLaw(1.5, 0.15, (0.15 / 0.3) ** 3),

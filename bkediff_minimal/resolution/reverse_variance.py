@@ -27,7 +27,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..diffusion import REVERSE_VARIANCES, NoiseSchedule
-from ..kernels import stable_cholesky
+from ..kernels import stable_cholesky, time_grid
+from .laws import make_noise
 
 # Every setting of the DDPM sampler's reverse noise: (variance, noise at the last step t = 0)
 SETTINGS = tuple((v, last) for v in REVERSE_VARIANCES for last in (False, True))
@@ -84,9 +85,6 @@ def variance_study(laws: dict, tps, steps=(25, 100, 400, 1000), kind: str = "col
     ``{"kl": {(law, variance, last, N): array over tps}, "per_mode": {(variance, last, N, t_p): (r, kappa)} for
     the first law, "tps", "steps"}``. Closed form (one scalar recursion per mode), seconds in all."""
     import torch
-
-    from ..kernels import time_grid
-    from .laws import make_noise
 
     tps, steps = [int(n) for n in tps], [int(N) for N in steps]
     ratios = {}

@@ -206,8 +206,3 @@ def _run(args: argparse.Namespace) -> int:
         print(f"failed chapters: {', '.join(failed)}", file=sys.stderr)
         return 1
     return 0
-
-
-COMMANDS = {"claims": ("recompute every chapter's claims headless in a profile (no HTML); --record writes "
-                       "results/claims/<profile>/; --recorded pusht re-derives the recorded study's claims",
-                       _args, _run)}

@@ -33,8 +33,11 @@ from typing import Any, Callable
 
 from ..claims.records import LOG_ENV, recording_profiles
 from ..errors import UserError, check_int, check_output_path
-from ..experiments.chapter import CORES_ENV
+from ..experiments.chapter import CORES_ENV, book_chapters, chapter_path, execute_chapter, load_times
+from ..experiments.config import PROFILES
+from ..experiments.provenance import current_tree, file_sha256
 from ..paths import repo_root, results_root
+from .claims_run import write_run_provenance
 
 CACHE_ENV = "BKEDIFF_BOOK_CACHE"
 KEY_FIELD = "bkediff_execution_key"
@@ -81,8 +84,6 @@ def read_as_mystnb(path: str | os.PathLike):
 
 def _imported_modules(nb) -> list[str]:
     """Library modules the chapter's code cells import (a cell that is not plain Python is skipped)."""
-    from ..experiments.provenance import current_tree
-
     tree, found = current_tree(), set()
     for cell in nb.cells:
         if cell.cell_type != "code":
@@ -102,8 +103,6 @@ def _imported_modules(nb) -> list[str]:
 
 @functools.lru_cache(maxsize=None)
 def _file_hash(path: str, mtime_ns: int, size: int) -> str:
-    from ..experiments.provenance import file_sha256
-
     return file_sha256(path)
 
 
@@ -125,8 +124,6 @@ def _results_hash(include_written: bool) -> str:
 def _library_hash(roots: list[str]) -> str:
     """Meaning hashes of the import closure of `roots` and content hashes of the package data it names, combined
     (as `experiments.provenance.SourceTree.fingerprint`, with each module hashed once per process)."""
-    from ..experiments.provenance import current_tree
-
     tree = current_tree()
     mods = tree.closure(roots)
     h = hashlib.sha256()
@@ -142,16 +139,11 @@ def _library_hash(roots: list[str]) -> str:
 
 @functools.lru_cache(maxsize=None)
 def _module_hash(name: str, path: str, mtime_ns: int, size: int) -> str:
-    from ..experiments.provenance import current_tree
-
     return current_tree().module_hash(name)
 
 
 def execution_key(stem: str, profile: str, nb=None) -> dict[str, str]:
     """What a chapter's outputs depend on, part by part, and one combined ``key`` over the parts."""
-    from ..experiments.chapter import chapter_path
-    from ..experiments.provenance import file_sha256
-
     path = chapter_path(stem)
     nb = read_as_mystnb(path) if nb is None else nb
     parts = {
@@ -185,8 +177,6 @@ def _store(cache, path: Path, nb, key: str, seconds: float) -> None:
 
 
 def _code_chapters() -> list[str]:
-    from ..experiments.chapter import book_chapters, chapter_path
-
     out = []
     for stem in book_chapters():
         nb = read_as_mystnb(chapter_path(stem))
@@ -200,7 +190,6 @@ def plan(profile: str, cache_dir: str | os.PathLike | None = None,
     """Every code chapter of the book (or of `chapters`) with its key and whether its cached run is current."""
     from jupyter_cache import get_cache
 
-    from ..experiments.chapter import chapter_path
 
     cache = get_cache(str(cache_dir or default_cache_dir(profile)))
     out = []
@@ -241,8 +230,6 @@ def _order(stems: list[str], expected: dict[str, float]) -> list[str]:
 def _expected_seconds(profile: str) -> dict[str, float]:
     """Each chapter's last measured wall time in `profile`: ``results/chapter_times.json``, else the claims run's
     provenance (``results/claims/<profile>/provenance.json``) for the chapters the timing script has not seen."""
-    from ..experiments.chapter import load_times
-
     out = {}
     prov = results_root() / "claims" / profile / "provenance.json"
     if prov.is_file():
@@ -262,7 +249,6 @@ def _run_one(stem: str, profile: str, env: dict[str, str], timeout: int) -> dict
     """Worker: execute one chapter (as MyST-NB reads it) in a fresh kernel; the executed notebook as JSON."""
     import nbformat
 
-    from ..experiments.chapter import chapter_path, execute_chapter
 
     nb = read_as_mystnb(chapter_path(stem))
     t0 = time.perf_counter()
@@ -285,9 +271,6 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
     """
     import nbformat
     from jupyter_cache import get_cache
-
-    from ..experiments.chapter import chapter_path
-    from ..experiments.config import PROFILES
 
     if profile not in PROFILES:
         raise UserError("unknown profile", "--profile", profile, "one of " + ", ".join(PROFILES))
@@ -369,7 +352,6 @@ def execute_book(profile: str, jobs: int = 2, cache_dir: str | os.PathLike | Non
                 log(f"  {stem}: {res['seconds']:.0f} s")
     out["wall_s"] = round(time.perf_counter() - t_start, 1)
     if profile in recording_profiles() and todo:  # this run wrote results/claims/<profile>/: say which run it was
-        from .claims_run import write_run_provenance
 
         ran = {s: e for s, e in out["chapters"].items() if not e.get("cached")}
         write_run_provenance(profile, {s: e for s, e in ran.items() if e.get("claims") or "error" in e},
@@ -414,7 +396,3 @@ def _run(args) -> int:
         print(f"error: {len(failed)} chapter(s) failed: {', '.join(failed)}", file=sys.stderr, flush=True)
         return 1
     return 0
-
-
-COMMANDS = {"execute": ("execute the book's chapters into the execution cache that `make book` renders from "
-                        "(two at a time; only chapters whose code, library closure or inputs changed)", _args, _run)}

@@ -15,8 +15,12 @@
 * **Outputs from the execution cache.** With ``BKEDIFF_BOOK_CACHE`` set (``make book`` sets it after
   ``python -m bkediff_minimal execute`` has filled that folder, `web.execution`), MyST-NB takes each chapter's
   outputs from that Jupyter cache instead of executing it (``_config.yml``'s ``force`` otherwise).
+* **Graded solutions only for the lecturer.** The graded problem sets (``graded_problem_sets``) show their
+  solutions only in the instructor build (``BKEDIFF_INSTRUCTOR=1``, ``make instructor-book``): `web.instructor`.
 * **A clean console.** An inline script added twice to the page head (sphinx-thebe's configuration declares a
   ``const``: the second copy throws) is written once.
+* **The API reference.** With ``bkediff_api_dir`` set (``book/api/generated`` in ``_config.yml``), the reference's
+  pages are generated from the package tree into that folder (`api_reference`) before Sphinx looks for sources.
 """
 from __future__ import annotations
 
@@ -29,6 +33,10 @@ from docutils import nodes
 from sphinx.application import Sphinx
 from sphinx.errors import ExtensionError
 from sphinx.util import logging
+
+from . import instructor
+from .execution import CACHE_ENV
+from .instructor import student_source, withholds
 
 logger = logging.getLogger(__name__)
 
@@ -90,7 +98,10 @@ def _notebook_download(app: Sphinx, pagename: str, templatename: str, context: d
         return
     import jupytext
 
-    nb = jupytext.read(src)
+
+    # a graded problem set's download in the student book: without its solutions (`web.instructor`)
+    nb = jupytext.reads(student_source(app, pagename, src.read_text(encoding="utf-8")), fmt="md:myst") \
+        if withholds(app, pagename) else jupytext.read(src)
     for cell in nb.cells:
         if cell.cell_type == "code":
             cell.outputs, cell.execution_count = [], None
@@ -284,7 +295,6 @@ def _execution_cache(app: Sphinx, config) -> None:
     """``BKEDIFF_BOOK_CACHE`` set: outputs come from the execution cache `web.execution` filled."""
     import os
 
-    from .execution import CACHE_ENV
 
     path = os.environ.get(CACHE_ENV, "").strip()
     if path:
@@ -293,7 +303,20 @@ def _execution_cache(app: Sphinx, config) -> None:
         logger.info(f"[bkediff] chapter outputs from the execution cache {path}")
 
 
+def _api_reference(app: Sphinx) -> None:
+    """``bkediff_api_dir`` set: write the API reference's pages there (relative to the source folder)."""
+    folder = app.config.bkediff_api_dir
+    if folder:
+        from .api_reference import write_pages
+
+        pages = write_pages(Path(app.srcdir) / folder)
+        logger.info(f"[bkediff] API reference: {len(pages)} pages in {folder}")
+
+
 def setup(app: Sphinx) -> dict:
+    instructor.setup(app)  # graded_problem_sets: their solutions only in the instructor build
+    app.add_config_value("bkediff_api_dir", "", "env", [str])
+    app.connect("builder-inited", _api_reference)
     app.connect("config-inited", _execution_cache)
     app.connect("doctree-read", _figure_alt_text)
     app.connect("html-page-context", _page_scripts, priority=900)
