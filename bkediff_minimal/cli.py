@@ -201,7 +201,7 @@ COMMANDS = {
     "pusht-policy-eval": Command("score a trained PushT diffusion policy on the evaluation seeds", _POLICY,
                                  "_eval_args", "_eval_run"),
     "pusht-study": Command("train, evaluate and diagnose every arm and seed of the PushT study (resumable; "
-                           "--status, --record)", _POLICY, "_study_args", "_study_run"),
+                           "--status, --record)", "bkediff_minimal.pusht.study_cli", "_study_args", "_study_run"),
     "pusht-switch": Command("closed-loop scores of samplers that switch denoisers between diffusion steps", _PUSHT,
                             "_switch_args", "_switch_run"),
     "pusht-protocol": Command("score the shipped PushT policies on many episodes under both seed conventions, "

@@ -122,3 +122,24 @@ def train_denoiser(model: torch.nn.Module, data: torch.Tensor, noise: GaussianNo
         history.append(value.item())
     model.eval()
     return history
+
+
+def ema_decay(k: int, power: float = 0.75, max_value: float = 0.9999) -> float:
+    """Diffusion Policy's EMAModel decay for the k-th update (k = 0, 1, ...): 0 at k = 0 (a copy), then
+    1 - (1 + k)^-power, capped at max_value."""
+    if k <= 0:
+        return 0.0
+    return min(1.0 - (1.0 + k) ** -power, max_value)
+
+
+@torch.no_grad()
+def ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    """ema <- decay * ema + (1 - decay) * model, parameter by parameter; buffers copied.
+
+    One multi-tensor call for all parameters instead of a Python loop over them (the same two operations per
+    tensor, so the same result to the last bit)."""
+    pe = list(ema.parameters())
+    torch._foreach_mul_(pe, decay)
+    torch._foreach_add_(pe, [p.detach() for p in model.parameters()], alpha=1.0 - decay)
+    for be, bm in zip(ema.buffers(), model.buffers()):
+        be.copy_(bm)

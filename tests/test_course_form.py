@@ -13,7 +13,9 @@ spec = importlib.util.spec_from_file_location("visible_code_share", ROOT / "benc
 vcs = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(vcs)
 
-CHAPTERS = ["10_pusht_benchmark", "11_pusht_training", "12_pusht_residual", "13_pusht_cm_failure", "14_pusht_vision",
+CHAPTERS = ["01_gaussian_measures", "02_mercer_spectra", "03_ou_modes", "03a_equivalence", "03b_score",
+            "04_substitutions", "05_kolmogorov_residual", "05a_girsanov_bound", "06_resolution",
+            "10_pusht_benchmark", "11_pusht_training", "12_pusht_residual", "13_pusht_cm_failure", "14_pusht_vision",
             "20_conwip_line", "22_bottleneck_detection", "23_hj_dispatch"]
 PROBLEM_SETS = ["19_problems_pusht", "29_problems_manufacturing"]
 

@@ -124,8 +124,6 @@ def chapter_header(chapter: str, profile: str, source: str, times: dict[str, Any
     machines = sorted({(e.get("machine") or {}).get("cpu") for e in entries.values()} - {None})
     if machines:
         lines.append(f"Measured on {', '.join(machines)} by benchmarks/chapter_times.py (results/{TIMES_FILE}).")
-        from .machine import machine_description
-
         here = machine_description().get("cpu")
         if here and here not in machines:  # a time is the recording machine's: say that this one is another
             lines.append(f"This machine is another ({here}): its times may differ.")

@@ -1,12 +1,8 @@
-"""Training the state-based PushT diffusion policy, one arm of the paper at a time.
+"""Training a PushT diffusion policy (from the state or from images), one arm of the paper at a time.
 
-An *arm* names the forward noise and the loss, ``<noise>-<loss>``: noise in {white, colored} (colored: Matérn-3/2,
-l = 0.3, sigma^2 = 1 over the 16-step chunk, substitution I), loss in {mse, cm, mixed} (substitution II; ``mixed``
-uses the config's `alpha`, or ``mixed0.25`` names it), e.g. ``white-mse`` (standard DDPM, the baseline),
-``colored-cm`` (the paper's method), ``colored-mse``, ``colored-mixed0.5``. The reverse sampler always draws the
-arm's forward noise (substitution III). With white noise the CM loss equals the MSE. A ``-xi`` suffix
-(``colored-cm-xi``) makes the network predict the white draw xi, eta_hat = L xi_hat (`PolicySpec.prediction`):
-the CM loss is then the MSE on xi, with the same minimiser and a well-conditioned output space.
+The arm (`pusht.arms`: noise law, loss, alpha, parameterization) and the sizes come from the run's
+`PolicyTrainConfig` (`pusht.train_config`); the reverse sampler always draws the arm's forward noise (substitution
+III). With white noise the CM loss equals the MSE; with the ``-xi`` parameterization it is the MSE on xi.
 
 Recipe (Diffusion Policy's state notebook / low-dim workspace, Chi et al. 2023): epsilon prediction, uniform step
 t in [0, 100), AdamW (betas 0.95, 0.999, weight decay 1e-6; lr 1e-3 here, DP's 1e-4 in ``paper``), cosine
@@ -22,21 +18,18 @@ steps and a fixed noise draw xi (eta = L xi): the arm's loss and the plain MSE o
 raw and the EMA weights. The MSE on the same draw is the cross-arm comparison (claims P8, P9): the arms' own
 losses are on different scales.
 
-Over 400 lines for one reason: the recipe is read as one piece (arm, config, EMA, split, validation draw, the
-loop and its per-mode error, which the chapters call as ``train.<name>``); the denoising step and the learning-rate
-schedule it shares with the other loops are `bkediff_minimal.training`, the policy and its data `pusht.policy`,
-`pusht.spec`, `pusht.window_dataset`.
+The denoising step and the learning-rate schedule it shares with the other loops are `bkediff_minimal.training`,
+the policy and its data `pusht.policy`, `pusht.spec`, `pusht.window_dataset`.
 """
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, ClassVar
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -45,150 +38,21 @@ from ..diffusion import q_sample
 from ..errors import DivergedError, InputFileError, check_int, check_number
 from ..experiments import distributed
 from ..experiments.artifacts import Checkpointer, cached
-from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
 from ..kernels import matern_gram, time_grid
 from ..losses import loss_by_name, mse_loss
-from ..training import adamw, cosine_lr, draw_steps_and_noise, optimizer_step
+from ..training import adamw, cosine_lr, draw_steps_and_noise, ema_decay, ema_update, optimizer_step  # noqa: F401
 from .arms import BASELINE, STANDARD_ARMS, parse_arm  # noqa: F401 (STANDARD_ARMS: re-exported)
 from .dataset import contents_problem, fingerprint as dataset_fingerprint, load
 from .frames import demonstration_frames
 from .observations import WindowFrames
 from .policy import DiffusionPolicy
 from .replay_buffer import is_replay_zarr, read_replay_zarr
-from .spec import PolicySpec
+from .train_config import SPEC_FIELDS, SPEC_FIELDS_SINCE_RECORDS, PolicyTrainConfig  # noqa: F401 (re-exported)
 from .window_dataset import PushTWindowDataset
-
-# The policy's fields a training run sets, taken from `PolicySpec` (names, types, defaults): the arm decides the noise
-# and the prediction, and `policy_spec` writes meta. Fields the recorded configs predate enter a config's JSON (its
-# cache key and recorded form) only when set away from their default, so recorded configs keep their keys.
-SPEC_FIELDS = tuple(f.name for f in dataclasses.fields(PolicySpec) if f.name not in ("noise", "prediction", "meta"))
-SPEC_FIELDS_SINCE_RECORDS = ("nu", "ddim_eta", "clip_sample", "obs", "encoder", "image_size", "crop_size",
-                             "feature_dim")
-_SpecFields = dataclasses.make_dataclass(
-    "_SpecFields", [(f.name, f.type, dataclasses.field(default=f.default)) for f in dataclasses.fields(PolicySpec)
-                    if f.name in SPEC_FIELDS], frozen=True)
-
-
-@dataclass(frozen=True)
-class PolicyTrainConfig(ExperimentConfig, _SpecFields):
-    """One training run of a PushT diffusion policy (fields side by side per profile: `PolicyTrainConfig.table()`).
-
-    Sizes: ``ci`` a 70k-parameter net for a few steps on 4 demonstrations (code paths only); ``book`` a
-    0.27M-parameter net (down_dims 16-32-64) for 6,500 steps of batch 128 (832k samples, about 6 minutes of one
-    core: of the widths and batch sizes `benchmarks/pusht_live_recipe.py` compares at that budget it scores best,
-    docs/decisions/0001-pusht-recipe.md); ``full`` the 1.0M-parameter net (down_dims 32-64-128) for 9,400 steps
-    of batch 256 = 2.4M samples (Diffusion Policy's state recipe, ~100 epochs of 200 demonstrations), recorded
-    once (docs/DESIGN.md, "Recorded runs"); ``paper`` an ~8M-parameter net (P15) with the paper's lr 1e-4 and batch
-    256 for 50k steps (the paper gives no step count). The learning rate of ``book`` and ``full`` is 1e-3, not
-    Diffusion Policy's 1e-4: the recipe sweep (`benchmarks/pusht_recipe_sweep.py`,
-    docs/decisions/0001-pusht-recipe.md) found it better at every budget up to 1.2M samples for both the white-MSE
-    and the xi-parameterized colored-CM arm.
-
-    The policy's fields (horizons, noise length scale / variance / nu, network sizes, schedule length, sampler,
-    DDIM eta, clipping) are `PolicySpec`'s own (`SPEC_FIELDS`, same names and defaults), passed on by `policy_spec`.
-    """
-
-    arm: str = BASELINE
-    alpha: float = 0.5  # mixed arms without an alpha suffix
-    seed: int = 0
-    dataset: str = ""  # path of a demonstration .npz; '' = the shipped one (pusht.dataset.DEFAULT_PATH)
-    n_demos: int = 0  # training episodes (0 = all not held out)
-    n_val_episodes: int = 10  # held-out episodes for the validation loss (fixed split, independent of seed)
-    n_val_windows: int = 1024  # validation pairs (a fixed subsample of the held-out windows)
-    split_seed: int = 0
-    batch_size: int = 256
-    steps: int = 1600
-    lr: float = 1e-3  # not DP's 1e-4: at <= 2.4M samples 1e-3 trains faster (docs/decisions/0001-pusht-recipe.md)
-    weight_decay: float = 1e-6
-    warmup_steps: int = 100
-    ema_power: float = 0.75
-    ema_max: float = 0.9999
-    checkpoint_every: int = 200
-    SIZES: ClassVar[dict] = {
-        "ci": dict(down_dims=(16, 32), diffusion_step_embed_dim=16, batch_size=32, steps=6, warmup_steps=2,
-                   n_demos=4, n_val_episodes=2, n_val_windows=64, checkpoint_every=3, sampler="ddim",
-                   num_inference_steps=5),
-        # six minutes of one core: the smaller net's 1.8x samples per second and more, smaller steps beat the 1.0M net
-        "book": dict(down_dims=(16, 32, 64), diffusion_step_embed_dim=16, batch_size=128, steps=6500),
-        "full": dict(steps=9400, warmup_steps=500),
-        "paper": dict(down_dims=(88, 176, 352), diffusion_step_embed_dim=128, steps=50_000, warmup_steps=500,
-                      lr=1e-4),
-    }
-    # An image policy's sizes (``obs='image'``): a frame costs the encoder several times what the U-Net costs
-    # (benchmarks/vision_throughput.py), so on 2 cores the U-Net is the book's and the budget 832k samples
-    # (``full``, the recorded vision study: about 50 minutes of one core); ``book`` trains a few minutes in a
-    # chapter; ``paper`` is the paper's setup P15 (ResNet-18, ~8M-parameter U-Net, lr 1e-4) for a GPU.
-    IMAGE_SIZES: ClassVar[dict] = {
-        "ci": dict(SIZES["ci"], obs="image"),
-        "book": dict(obs="image", down_dims=(16, 32, 64), diffusion_step_embed_dim=16, batch_size=64, steps=600,
-                     n_demos=40),
-        "full": dict(obs="image", down_dims=(16, 32, 64), diffusion_step_embed_dim=16, batch_size=128, steps=6500),
-        "paper": dict(obs="image", encoder="resnet18", down_dims=(88, 176, 352), diffusion_step_embed_dim=128,
-                      batch_size=64, steps=100_000, warmup_steps=500, lr=1e-4),
-    }
-
-    @classmethod
-    def sizes(cls, profile: str, overrides: dict) -> dict:
-        return cls.IMAGE_SIZES[profile] if overrides.get("obs") == "image" else cls.SIZES[profile]
-
-    def __post_init__(self):
-        object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
-        parse_arm(self.arm, self.alpha)  # validates
-        checks = [("batch_size", self.batch_size, 1), ("steps", self.steps, 1), ("warmup_steps", self.warmup_steps, 0),
-                  ("checkpoint_every", self.checkpoint_every, 1), ("n_val_episodes", self.n_val_episodes, 1),
-                  ("n_val_windows", self.n_val_windows, 1), ("n_demos", self.n_demos, 0)]
-        for name, v, lo in checks:
-            check_int(name, v, lo)
-        check_number("lr", self.lr, 0.0, lo_open=True)
-        check_number("weight_decay", self.weight_decay, 0.0)
-        check_number("ema_power", self.ema_power, 0.0, lo_open=True)
-        check_number("ema_max", self.ema_max, 0.0, 1.0, hi_open=True)
-
-    @property
-    def arm_spec(self) -> dict:
-        return parse_arm(self.arm, self.alpha)
-
-    def to_json(self) -> str:
-        d = self.to_dict()
-        for name in SPEC_FIELDS_SINCE_RECORDS:  # recorded configs predate these: written only when set
-            if d[name] == _SPEC_DEFAULTS[name]:
-                del d[name]
-        return json.dumps(d, sort_keys=True, default=str)
-
-    def policy_spec(self) -> PolicySpec:
-        """The spec of the policy this run trains: its `SPEC_FIELDS`, the arm's noise and prediction, and the
-        training config itself as meta."""
-        arm = self.arm_spec
-        return PolicySpec(**{name: getattr(self, name) for name in SPEC_FIELDS}, noise=arm["noise"],
-                          prediction=arm["prediction"], meta={"train_config": json.loads(self.to_json())})
-
-
-_SPEC_DEFAULTS = {f.name: f.default for f in dataclasses.fields(PolicySpec)}
 
 
 # ---------------------------------------------------------------------------------------------- pieces
-def ema_decay(k: int, power: float = 0.75, max_value: float = 0.9999) -> float:
-    """Diffusion Policy's EMAModel decay for the k-th update (k = 0, 1, ...): 0 at k = 0 (a copy), then
-    1 - (1 + k)^-power, capped at max_value."""
-    if k <= 0:
-        return 0.0
-    return min(1.0 - (1.0 + k) ** -power, max_value)
-
-
-@torch.no_grad()
-def ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
-    """ema <- decay * ema + (1 - decay) * model, parameter by parameter; buffers copied.
-
-    One multi-tensor call for all parameters instead of a Python loop over them (the same two operations per
-    tensor, so the same result to the last bit)."""
-    pe = list(ema.parameters())
-    torch._foreach_mul_(pe, decay)
-    torch._foreach_add_(pe, [p.detach() for p in model.parameters()], alpha=1.0 - decay)
-    for be, bm in zip(ema.buffers(), model.buffers()):
-        be.copy_(bm)
-
-
 def split_episodes(n_episodes: int, n_val: int, n_train: int = 0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """A fixed random split of episode indices: (train, val); n_train = 0 takes all the rest."""
     if not 1 <= n_val < n_episodes:

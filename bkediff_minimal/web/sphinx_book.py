@@ -35,6 +35,7 @@ from sphinx.errors import ExtensionError
 from sphinx.util import logging
 
 from . import instructor
+from .api_reference import write_pages
 from .execution import CACHE_ENV
 from .instructor import student_source, withholds
 
@@ -307,8 +308,6 @@ def _api_reference(app: Sphinx) -> None:
     """``bkediff_api_dir`` set: write the API reference's pages there (relative to the source folder)."""
     folder = app.config.bkediff_api_dir
     if folder:
-        from .api_reference import write_pages
-
         pages = write_pages(Path(app.srcdir) / folder)
         logger.info(f"[bkediff] API reference: {len(pages)} pages in {folder}")
 
