@@ -42,8 +42,8 @@ import numpy as np
 from ..errors import UserError, check_int
 from ..experiments.config import ExperimentConfig
 from ..experiments.progress import progress
+from .baselines import RandomPolicy as RandomPolicy, expert_factory as expert_factory  # re-exported
 from .env import ENVIRONMENTS, SEED_CONVENTIONS, make_env
-from .expert import PushTExpert
 from .kinds import stack_history
 
 
@@ -380,24 +380,3 @@ def summarize(results: list[dict], max_steps: int, wall_s: float = float("nan"),
         out["states"] = [r["states"] for r in results]
         out["actions"] = [r["actions"] for r in results]
     return out
-
-
-class RandomPolicy:
-    """Baseline: a chunk of `k` target positions drawn uniformly in the workspace, seeded per episode."""
-
-    def __init__(self, k: int = 8, low: float = 0.0, high: float = 512.0):
-        if k < 1:
-            raise ValueError(f"k={k} must be >= 1")
-        self.k, self.low, self.high = int(k), float(low), float(high)
-        self.rng = np.random.default_rng(0)
-
-    def reset(self, seed: int | None = None) -> None:
-        self.rng = np.random.default_rng(seed)
-
-    def __call__(self, obs_history):
-        return self.rng.uniform(self.low, self.high, size=(self.k, 2))
-
-
-def expert_factory():
-    """Picklable factory of the scripted expert (for `evaluate`)."""
-    return PushTExpert()
