@@ -68,6 +68,10 @@ def _make_files(root: Path) -> dict[str, Path]:
     (root / "empty.pt").write_bytes(b"")
     f["empty"] = root / "empty.pt"
     torch.save({"w": torch.zeros(3)}, root / "notpolicy.pt")
+    sd = torch.load(f["policy"], weights_only=True)  # a policy whose first weight matrix has another shape
+    sd[next(k for k, v in sd.items() if getattr(v, "ndim", 0) == 2)] = torch.zeros(3, 3)
+    torch.save(sd, root / "wrongshape.pt")
+    f["wrongshape"] = root / "wrongshape.pt"
     f["notpolicy"] = root / "notpolicy.pt"
     d = _synthetic_demos()
     np.savez(root / "demos.npz", **d, meta=np.array(json.dumps({"synthetic": True})))
@@ -118,6 +122,7 @@ CLI_CASES = [
     ("eval-policy-empty", PE + " --policy {f:empty}", E, 2, "--policy", ("{tmp}/s.json",)),
     ("eval-policy-not-a-policy", PE + " --policy {f:notpolicy}", E, 2, "--policy", ("{tmp}/s.json",)),
     ("eval-policy-folder", PE + " --policy {tmp}", E, 2, "--policy", ("{tmp}/s.json",)),
+    ("eval-policy-wrong-shape", PE + " --policy {f:wrongshape}", E, 2, "--policy", ("{tmp}/s.json",)),
     ("eval-episodes-0", PE + " --policy {f:policy} --episodes 0", E, 2, "--episodes", ("{tmp}/s.json",)),
     ("eval-max-steps-0", PE + " --policy {f:policy} --max-steps 0", E, 2, "--max-steps", ("{tmp}/s.json",)),
     ("eval-workers-0", PE + " --policy {f:policy} --workers 0", E, 2, "--workers", ("{tmp}/s.json",)),

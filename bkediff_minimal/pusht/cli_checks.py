@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..errors import InputFileError, check_input_file, check_int
+from ..errors import InputFileError, check_input_file, check_int, one_line
 from .policy import DiffusionPolicy
 
 MAX_EPISODES = 100_000
@@ -26,11 +26,17 @@ def check_eval_args(args: argparse.Namespace) -> tuple[int, int, int, int | None
 
 def check_policy_file(name: str, path):
     """The `PolicySpec` stored in the policy file at `path`, or `InputFileError` naming `name` (missing,
-    truncated, random bytes, another kind of file)."""
+    truncated, random bytes, another kind of file, weights that do not fit the stored spec), before any work."""
     check_input_file(name, path, POLICY_FILE)
 
     try:
-        return DiffusionPolicy.read_spec(path)
+        spec = DiffusionPolicy.read_spec(path)
     except (ValueError, OSError, KeyError, TypeError, UnicodeDecodeError, RuntimeError, EOFError) as e:
         raise InputFileError("not a readable policy file (truncated, or another kind of file)", name, str(path),
                              POLICY_FILE) from e
+    try:  # the weights too: a tensor of another shape would otherwise surface in a worker, after the work began
+        DiffusionPolicy.load(path)
+    except (ValueError, RuntimeError) as e:
+        raise InputFileError(f"weights that do not fit the policy's spec ({one_line(e)[:160]})", name, str(path),
+                             POLICY_FILE) from e
+    return spec
