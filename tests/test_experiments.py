@@ -152,3 +152,45 @@ def test_recorded_provenance_and_staleness():
 
     (results_root() / "toy" / "provenance.json").write_text(json.dumps(prov))
     assert is_stale("toy")
+
+
+def test_a_bar_whose_work_fails_erases_itself_and_a_finished_bar_stays(monkeypatch):
+    """A refusal is the only line left: a bar closed during an exception clears its line (finding: a progress-bar
+    fragment before the error)."""
+    import io
+
+    from bkediff_minimal.experiments.progress import progress
+
+    monkeypatch.setenv("BKEDIFF_PROGRESS", "1")
+    for how in ("loop", "with"):
+        out = io.StringIO()
+        with pytest.raises(ValueError):
+            if how == "loop":
+                for i in progress(range(100), desc="work", file=out, mininterval=0):
+                    if i == 40:
+                        raise ValueError("boom")
+            else:
+                with progress(total=100, desc="work", file=out, mininterval=0) as bar:
+                    bar.update(40)
+                    raise ValueError("boom")
+        assert "40/100" in out.getvalue() and out.getvalue().split("\r")[-1].strip() == "", how
+    out = io.StringIO()
+    for _ in progress(range(10), desc="work", file=out, mininterval=0):
+        pass
+    assert out.getvalue().rstrip("\n").split("\r")[-1].startswith("work: 100%")
+
+
+def test_a_legacy_pickle_is_refused_without_torchs_warning(tmp_path):
+    import pickle
+    import warnings
+
+    from bkediff_minimal.experiments.artifacts import CorruptFileError, read_state_file
+
+    p = tmp_path / "legacy.pt"
+    p.write_bytes(pickle.dumps({"w": [1, 2, 3]}, protocol=4))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            read_state_file(p)
+        except CorruptFileError:
+            pass
