@@ -13,22 +13,12 @@ from pathlib import Path
 
 import pytest
 import yaml
+from myst_text import FRONT_MATTER
 
 from bkediff_minimal.web.instructor import NOTE, withhold_in_source
 
 ROOT = Path(__file__).resolve().parents[1]
-FRONT = textwrap.dedent("""\
-    ---
-    jupytext:
-      text_representation:
-        extension: .md
-        format_name: myst
-    kernelspec:
-      display_name: Python 3
-      language: python
-      name: python3
-    ---
-    """)
+FRONT = FRONT_MATTER
 GRADED = FRONT + textwrap.dedent("""\
 
     # Problem set

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from myst_text import FRONT_MATTER
 
 ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("prose_numbers", ROOT / "benchmarks" / "prose_numbers.py")
@@ -14,20 +15,7 @@ pn = importlib.util.module_from_spec(spec)
 sys.modules["prose_numbers"] = pn  # its dataclasses look their module up while the module runs
 spec.loader.exec_module(pn)
 
-FRONT = """---
-jupytext:
-  text_representation:
-    extension: .md
-    format_name: myst
-kernelspec:
-  display_name: Python 3
-  language: python
-  name: python3
----
-
-# A chapter
-
-"""
+FRONT = FRONT_MATTER + "\n# A chapter\n\n"
 
 
 def cell(source: str, tags: str = "") -> str:

@@ -2,22 +2,14 @@
 import importlib.util
 from pathlib import Path
 
+from myst_text import FRONT_MATTER
+
 ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("visible_code_share", ROOT / "benchmarks" / "visible_code_share.py")
 vcs = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(vcs)
 
-CHAPTER = """---
-jupytext:
-  text_representation:
-    extension: .md
-    format_name: myst
-kernelspec:
-  display_name: Python 3
-  language: python
-  name: python3
----
-
+CHAPTER = FRONT_MATTER + """
 # A chapter
 
 Two lines
