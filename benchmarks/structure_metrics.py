@@ -27,8 +27,8 @@ ARM_RE = re.compile(r"^(white|colored)-(mse|cm|mixed)([0-9]*\.?[0-9]+)?(-xi)?$")
 # modules (relative to the package) that keep results current and reachable rather than compute them
 INFRASTRUCTURE = ("experiments/", "web/", "claims/records.py", "claims/registry.py", "cli.py", "paths.py", "errors.py",
                   "report.py", "pusht/cli.py", "pusht/cli_checks.py", "pusht/policy_cli.py", "pusht/study_cli.py",
-                  "pusht/canaries.py", "pusht/study_record.py", "pusht/study_results.py", "conwip/cli.py",
-                  "conwip/canaries.py", "hj/cli.py")
+                  "pusht/analysis_cli.py", "pusht/canaries.py", "pusht/study_record.py", "pusht/study_results.py",
+                  "conwip/cli.py", "conwip/canaries.py", "hj/cli.py")
 
 
 def modules() -> dict[str, Path]:

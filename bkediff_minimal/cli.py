@@ -184,6 +184,7 @@ class Command:
 
 
 _PUSHT, _POLICY = "bkediff_minimal.pusht.cli", "bkediff_minimal.pusht.policy_cli"
+_ANALYSIS = "bkediff_minimal.pusht.analysis_cli"
 _CONWIP = "bkediff_minimal.conwip.cli"
 # Every command of ``python -m bkediff_minimal``, declared here once.
 COMMANDS = {
@@ -202,10 +203,10 @@ COMMANDS = {
                                  "_eval_args", "_eval_run"),
     "pusht-study": Command("train, evaluate and diagnose every arm and seed of the PushT study (resumable; "
                            "--status, --record)", "bkediff_minimal.pusht.study_cli", "_study_args", "_study_run"),
-    "pusht-switch": Command("closed-loop scores of samplers that switch denoisers between diffusion steps", _PUSHT,
-                            "_switch_args", "_switch_run"),
+    "pusht-switch": Command("closed-loop scores of samplers that switch denoisers between diffusion steps",
+                            _ANALYSIS, "_switch_args", "_switch_run"),
     "pusht-protocol": Command("score the shipped PushT policies on many episodes under both seed conventions, "
-                              "with bootstrap intervals", _PUSHT, "_protocol_args", "_protocol_run"),
+                              "with bootstrap intervals", _ANALYSIS, "_protocol_args", "_protocol_run"),
     "conwip-bench": Command("simulated CONWIP steps per second", _CONWIP, "_bench_args", "_bench_run"),
     "conwip-forecast": Command("train and evaluate the WIP forecasters (cached)", _CONWIP, "_profile_args",
                                "_forecast_run"),

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 
 from ..errors import InputFileError, check_input_file, check_int, one_line
-from .policy import DiffusionPolicy
 
 MAX_EPISODES = 100_000
 MAX_STEPS = 100_000
@@ -27,8 +26,10 @@ def check_eval_args(args: argparse.Namespace) -> tuple[int, int, int, int | None
 def check_policy_file(name: str, path):
     """The `PolicySpec` stored in the policy file at `path`, or `InputFileError` naming `name` (missing,
     truncated, random bytes, another kind of file, weights that do not fit the stored spec), before any work."""
-    check_input_file(name, path, POLICY_FILE)
+    # torch, only where a policy file is read: the checks of commands that need none (pusht-dataset, --help) stay light
+    from .policy import DiffusionPolicy
 
+    check_input_file(name, path, POLICY_FILE)
     try:
         spec = DiffusionPolicy.read_spec(path)
     except (ValueError, OSError, KeyError, TypeError, UnicodeDecodeError, RuntimeError, EOFError) as e:
