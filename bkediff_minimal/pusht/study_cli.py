@@ -25,8 +25,6 @@ from .study import (
 )
 from .study_record import compare_recorded, format_comparison, record
 
-SEED_MAX = 2**31 - 1
-
 
 def _study_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", default=None, choices=PROFILES,
